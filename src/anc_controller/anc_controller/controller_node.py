@@ -1,0 +1,125 @@
+"""The controller node: W(z) and Q(z) (anc_controller.fxlms.AdaptiveController) on the graph.
+
+Per frame k (lock-step, DESIGN.md §4):
+
+1. control: when ``plant/reference`` [k] and the ``spid/estimate`` in force for frame k
+   (valid_from = k N) are both there, and the update of frame k-1 is done, publish
+   ``anc/control`` [k] = (y, q): J + K channels, y then q;
+2. update: when ``plant/error`` [k] and ``spid/error_w`` [k] (2K channels: e_w then e_s) are both
+   there, ``update(e, e_w, e_s)``.
+
+Both are FrameJoins (avc_common.join); the two alternate strictly (control k, update k,
+control k+1, ...), as the core requires.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from anc_controller.fxlms import AdaptiveController, ControllerConfig
+from avc_common.config import param
+from avc_common.frames import FrameError, decode_secondary_path, encode_frame
+from avc_common.node_base import AvcNode, run_node
+from avc_common.qos import ESTIMATE, LOCKSTEP
+from avc_interfaces.msg import SecondaryPath, SignalFrame
+
+
+@dataclass
+class ControllerNodeConfig:
+    """Graph-level parameters of the controller node."""
+
+    frame_size: int = param(100, 'samples per frame N', lo=1, hi=1000, read_only=True)
+    fs: float = param(10_000.0, 'sample rate [Hz]', lo=1.0, hi=1e6, read_only=True)
+    num_references: int = param(1, 'reference channels I', lo=1, hi=64, read_only=True)
+    num_actuators: int = param(1, 'actuators J', lo=1, hi=64, read_only=True)
+    num_errors: int = param(1, 'error sensors K', lo=1, hi=64, read_only=True)
+    s_hat_taps: int = param(32, 'taps L_s of the secondary-path estimates', lo=1, hi=4096,
+                            read_only=True)
+    control_subscribers: int = param(2, 'subscribers of anc/control to wait for (the driver and '
+                                     'the identifier)', lo=0, hi=100, read_only=True)
+    match_timeout_s: float = param(30.0, 'wall time to wait for the peers before failing [s]',
+                                   lo=0.1, hi=3600.0, read_only=True)
+    monitor_decimation: int = param(10, 'frames per monitor/* sample', lo=1, hi=1_000_000)
+
+
+class ControllerNode(AvcNode):
+    """AdaptiveController between plant/reference, spid/* and anc/control."""
+
+    def __init__(self) -> None:
+        super().__init__('controller')
+        self.cfg = cfg = self.declare_config(ControllerNodeConfig, on_change=self._on_change)
+        self.monitor_decimation = cfg.monitor_decimation
+        self.core = AdaptiveController(self.declare_config(ControllerConfig), cfg.num_references,
+                                       cfg.num_actuators, cfg.num_errors, cfg.s_hat_taps)
+        self.n, self.fs = cfg.frame_size, cfg.fs
+        j, k = cfg.num_actuators, cfg.num_errors
+        self._names = [f'y{i}' for i in range(j)] + [f'q{i}' for i in range(k)]
+        self.join_control = self.make_join('control', frame_size=self.n, fs=self.fs)
+        self.join_control.add_input('reference', cfg.num_references).add_input('estimate', None)
+        self.join_update = self.make_join('update', frame_size=self.n, fs=self.fs)
+        self.join_update.add_input('error', k).add_input('error_w', 2 * k)
+        self._ready: deque[tuple[int, dict[str, Any]]] = deque()
+        self._next_control = 0  # first_sample of the next frame allowed to be controlled
+        self.pub_control = self.create_publisher(SignalFrame, 'anc/control', LOCKSTEP)
+        self.create_subscription(SignalFrame, 'plant/reference', self._on_reference, LOCKSTEP)
+        self.create_subscription(SecondaryPath, 'spid/estimate', self._on_estimate, ESTIMATE)
+        self.create_subscription(SignalFrame, 'plant/error', self._on_error, LOCKSTEP)
+        self.create_subscription(SignalFrame, 'spid/error_w', self._on_error_w, LOCKSTEP)
+        self.wait_for_peers({'anc/control subscribers': (self.pub_control.get_subscription_count,
+                                                         cfg.control_subscribers)},
+                            cfg.match_timeout_s, self._control_ready)
+
+    def _on_change(self, name: str, value: Any) -> None:
+        if name == 'monitor_decimation':
+            self.monitor_decimation = value
+
+    # -- inputs ---------------------------------------------------------------------------
+    def _on_reference(self, msg: SignalFrame) -> None:
+        self._ready.extend(self.join_control.offer('reference', msg))
+        self._control_ready()
+
+    def _on_estimate(self, msg: SecondaryPath) -> None:
+        try:
+            est = decode_secondary_path(msg, self.cfg.num_errors, self.cfg.num_actuators,
+                                        self.fs, self.cfg.s_hat_taps)
+        except FrameError as err:
+            self.join_control.refuse('estimate', err)
+            return
+        self._ready.extend(self.join_control.offer('estimate', est))
+        self._control_ready()
+
+    def _on_error(self, msg: SignalFrame) -> None:
+        self._update(self.join_update.offer('error', msg))
+
+    def _on_error_w(self, msg: SignalFrame) -> None:
+        self._update(self.join_update.offer('error_w', msg))
+
+    # -- core -----------------------------------------------------------------------------
+    def _control_ready(self) -> None:
+        while self.peers_ready and self._ready and self._ready[0][0] == self._next_control:
+            k0, frames = self._ready.popleft()
+            out = self.core.control(frames['reference'].data, frames['estimate'].taps)
+            self.pub_control.publish(encode_frame(np.hstack((out.y, out.q)), k0, self.fs,
+                                                  self._names))
+            self._next_control = -1  # wait for update k
+
+    def _update(self, done: list[tuple[int, dict[str, Any]]]) -> None:
+        k = self.cfg.num_errors
+        for k0, frames in done:
+            e_ws = frames['error_w'].data
+            self.core.update(frames['error'].data, e_ws[:, :k], e_ws[:, k:])
+            self.counters['frames'] += 1
+            self._next_control = k0 + self.n
+            self.monitor({'w_norm': self.core.w_norm}, self.counters['frames'])
+        if done:
+            self._control_ready()
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point ``controller_node``."""
+    sys.exit(run_node(ControllerNode, args))

@@ -1,0 +1,214 @@
+"""Adaptive feedforward controllers: modified FxLMS with Q(z), standard FxLMS, Eriksson baseline.
+
+Pure numpy, no rclpy. Multichannel: I references x, J actuators (control y), K error sensors.
+Sign convention (the paper's Eqs. 15-17): the plant adds the control, e = d + S * (y + v').
+
+Per sample n (the paper's algorithm, Figs. 11-13)::
+
+    y_j(n)       = sum_i sum_l W[j, i, l] x_i(n - l)                        control,  Eq. 11
+    q_k(n)       = sum_i sum_l Q[k, i, l] x_i(n - l)                        Q(z) of Fig. 13
+    xf[k,j,i](n) = sum_l S_hat[k, j, l] x_i(n - l)                          filtered-x, Eq. 14
+    W[j,i,l]    <- (1 - mu_w gamma_w) W[j,i,l] - mu_w sum_k xf[k,j,i](n - l) eps_k(n)   Eq. 13/16
+    Q[k,i,l]    <- (1 - mu_q gamma_q) Q[k,i,l] + mu_q e_s,k(n) x_i(n - l)
+
+with eps = e_w (modified, Eq. 17) or e (standard FxLMS, Eriksson), and e_w, e_s formed by the
+identifier (secondary_path_id): e_w = e - S_hat * v', e_s = e_w - q. W descends e_w^2; Q learns
+the part of e_w that the reference predicts, so that e_s is free of it (docs/ALGORITHM.md).
+
+Block form: within a frame of N samples the filters are frozen and each update is the sum of the
+N per-sample terms (block LMS). With N = 1 this is exactly the per-sample algorithm. Each frame
+costs a few array operations (regressor windows from avc_common.fir.TapDelayLine).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from avc_common.config import param, validate
+from avc_common.fir import TapDelayLine
+
+METHODS = ('modified', 'eriksson', 'fxlms')
+
+
+@dataclass
+class ControllerConfig:
+    """Parameters of the adaptive controller (W and Q filters)."""
+
+    method: str = param('modified', 'algorithm: modified FxLMS with Q(z) and e_w (Fig. 13), '
+                        'eriksson (online ID, W on the raw error, Fig. 12) or fxlms (fixed S_hat)',
+                        choices=METHODS, read_only=True)
+    taps_w: int = param(32, 'length L_w of each control filter W_ji [taps]', lo=1, hi=4096,
+                        read_only=True)
+    taps_q: int = param(32, 'length L_q of each filter Q_ki [taps]', lo=1, hi=4096, read_only=True)
+    mu_w: float = param(0.01, 'step size mu_w of W (Eq. 13)', lo=0.0, hi=10.0)
+    mu_q: float = param(0.5, 'step size mu_q of Q (normalised by the reference power when '
+                        'normalize_q)', lo=0.0, hi=10.0)
+    normalize_q: bool = param(True, 'normalised Q step: mu_q / (eps + ||x window||^2), so that '
+                              'Q tracks e_w within a few samples whatever the reference level')
+    leak_w: float = param(0.0, 'leakage gamma_w of W: W <- (1 - mu_w gamma_w) W - ...', lo=0.0,
+                          hi=1.0)
+    leak_q: float = param(0.0, 'leakage gamma_q of Q', lo=0.0, hi=1.0)
+    normalized: bool = param(False, 'normalised W step: mu_w / (eps + ||xf window||^2)')
+    norm_eps: float = param(1e-6, 'regularisation eps of the normalised steps', lo=0.0, hi=1e6)
+    decentralized: bool = param(False, 'adapt only W_jj and Q_kk (needs I = J = K): one loop per '
+                                'reference/actuator/sensor triple', read_only=True)
+    watchdog_factor: float = param(2.0, 'divergence watchdog: reset W (and Q) to zero when the '
+                                   'short-term power of the W error exceeds this multiple of its '
+                                   'level with W = 0 (0: off, the paper)', lo=0.0, hi=1e6)
+    watchdog_tau: int = param(100, 'time constant of the watchdog power estimate [samples]', lo=1,
+                              hi=10**7)
+    adapt_after: int = param(0, 'samples before W adapts (offline pre-identification time)', lo=0,
+                             hi=10**9, read_only=True)
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """The controller's outputs for one frame: y (N, J) to the actuators, q (N, K) = Q * x."""
+
+    y: np.ndarray
+    q: np.ndarray
+
+
+class AdaptiveController:
+    """W(z) (and Q(z)) adapted frame by frame; see the module docstring for the equations."""
+
+    def __init__(self, config: ControllerConfig, num_references: int, num_actuators: int,
+                 num_errors: int, s_hat_taps: int, fixed_s_hat: np.ndarray | None = None) -> None:
+        """Build a controller at rest (W = 0, Q = 0).
+
+        :param config: parameters (validated here).
+        :param num_references: I.
+        :param num_actuators: J.
+        :param num_errors: K.
+        :param s_hat_taps: L_s of the secondary-path estimates passed to :meth:`control`.
+        :param fixed_s_hat: (K, J, L_s) estimate used when ``control`` gets none (fxlms).
+        """
+        self.config = validate(config)
+        self.i, self.j, self.k = num_references, num_actuators, num_errors
+        self.taps_s = s_hat_taps
+        self.fixed_s_hat = None if fixed_s_hat is None else np.asarray(fixed_s_hat, dtype=float)
+        if self.fixed_s_hat is not None and self.fixed_s_hat.shape != (self.k, self.j, self.taps_s):
+            raise ValueError(f'fixed_s_hat must have shape {(self.k, self.j, self.taps_s)}, '
+                             f'got {self.fixed_s_hat.shape}')
+        self.use_q = config.method == 'modified'
+        if config.decentralized and not self.i == self.j == self.k:
+            raise ValueError('decentralized control needs I = J = K, got '
+                             f'I={self.i}, J={self.j}, K={self.k}')
+        eye = np.eye
+        self._w_mask = (np.repeat(eye(self.j, self.i)[:, :, None], config.taps_w, axis=2)
+                        if config.decentralized else None)
+        self._q_mask = (np.repeat(eye(self.k, self.i)[:, :, None], config.taps_q, axis=2)
+                        if config.decentralized else None)
+        self.w = np.zeros((self.j, self.i, config.taps_w))  # (J, I, L_w)
+        self.q = np.zeros((self.k, self.i, config.taps_q))  # (K, I, L_q)
+        self._w2 = self.w.reshape(self.j, -1)  # views in the (row, channel x tap) layout of
+        self._q2 = self.q.reshape(self.k, -1)  # the regressor windows, for single matmuls
+        self._taps_x = max(config.taps_w, config.taps_q, s_hat_taps)
+        self._x_line = TapDelayLine(self.i, self._taps_x)
+        # Filtered references, channels in (k, j, i) order so that the W gradient of a frame,
+        # sum_n sum_k xf[k,j,i](n - l) eps_k(n), is one product e (N K) @ xf (N K, J I L_w).
+        self._xf_line = TapDelayLine(self.k * self.j * self.i, config.taps_w)
+        self._x_win: np.ndarray | None = None
+        self.samples = 0
+        self.resets = 0  # watchdog resets so far
+        self._p_err = 0.0  # short-term power of the W error (exponential average)
+        self._p_free = 0.0  # the same while W = 0: the uncontrolled level
+
+    def control(self, x: np.ndarray, s_hat: np.ndarray | None = None) -> ControlOutput:
+        """Compute the frame's control y = W * x and q = Q * x; filter x by S_hat (Eq. 14).
+
+        :param x: (N, I) reference samples of the frame.
+        :param s_hat: (K, J, L_s) estimate in force for this frame (default: ``fixed_s_hat``).
+        """
+        if s_hat is None:
+            s_hat = self.fixed_s_hat
+            if s_hat is None:
+                raise ValueError('control() needs s_hat: no fixed_s_hat was given')
+        cfg = self.config
+        n = len(x)
+        win = self._x_line.push(x)  # (N, I, L_x), win[n, i, l] = x_i(n - l)
+        self._x_win = win
+        y = self._taps(win, cfg.taps_w).reshape(n, -1) @ self._w2.T
+        if self.use_q:
+            q = self._taps(win, cfg.taps_q).reshape(n, -1) @ self._q2.T
+        else:
+            q = np.zeros((n, self.k))
+        # xf[n, (k, j), i] = sum_l S_hat[k, j, l] x_i(n - l)
+        xf = s_hat.reshape(self.k * self.j, -1) @ self._taps(win, self.taps_s).transpose(0, 2, 1)
+        self._xf_line.push(xf.reshape(n, -1))
+        return ControlOutput(y=y, q=q)
+
+    def update(self, e: np.ndarray, e_w: np.ndarray, e_s: np.ndarray) -> None:
+        """Adapt W (and Q) with the errors of the frame last passed to :meth:`control`.
+
+        :param e: (N, K) raw error e (drives W in 'eriksson' and 'fxlms').
+        :param e_w: (N, K) e - S_hat * v' (drives W in 'modified', Eq. 17).
+        :param e_s: (N, K) e_w - q (drives Q in 'modified').
+        """
+        if self._x_win is None:
+            raise RuntimeError('update() before control()')
+        cfg = self.config
+        n = len(e)
+        start, self.samples = self.samples, self.samples + n
+        eps = e_w if cfg.method == 'modified' else e
+        if cfg.watchdog_factor > 0:
+            self._watchdog(eps)
+        if start + n > cfg.adapt_after:
+            xf_win = self._xf_line.window()  # (N, K J I, L_w)
+            first = max(0, cfg.adapt_after - start)  # samples of the frame before adaptation
+            if first:
+                xf_win, eps = xf_win[first:], eps[first:]
+            m = len(eps)
+            xf2 = xf_win.reshape(m * self.k, -1)  # rows (n, k), columns (j, i, l)
+            grad = eps.reshape(1, -1) @ xf2  # sum_n sum_k eps_k(n) xf[k,j,i](n - l)
+            if self._w_mask is not None:
+                grad *= self._w_mask.reshape(1, -1)
+            mu = cfg.mu_w
+            if cfg.normalized:
+                mu = mu / (cfg.norm_eps + float(np.vdot(xf2, xf2)) / m)
+            if cfg.leak_w:
+                self._w2 *= (1.0 - cfg.mu_w * cfg.leak_w) ** m
+            self._w2 -= mu * grad.reshape(self.j, -1)
+        if self.use_q:
+            x2 = self._taps(self._x_win, cfg.taps_q).reshape(n, -1)
+            grad_q = e_s.T @ x2  # (K, I L_q): sum_n e_s,k(n) x_i(n - l)
+            if self._q_mask is not None:
+                grad_q *= self._q_mask.reshape(self.k, -1)
+            mu = cfg.mu_q
+            if cfg.normalize_q:
+                mu = mu / (cfg.norm_eps + float(np.vdot(x2, x2)) / n)
+            if cfg.leak_q:
+                self._q2 *= (1.0 - cfg.mu_q * cfg.leak_q) ** n
+            self._q2 += mu * grad_q
+        self._x_win = None
+
+    def _watchdog(self, eps: np.ndarray) -> None:
+        """Reset W and Q when the error power rises above ``watchdog_factor`` x its W = 0 level.
+
+        The level with W = 0 is tracked while W is zero (at the start and after each reset); a
+        run whose error grows past it is diverging (e.g. S_hat with more than 90 degrees of
+        phase error at a reference frequency), and a restart from W = 0 with the estimate
+        identified meanwhile is safer than letting the drive saturate.
+        """
+        cfg = self.config
+        a = 1.0 / cfg.watchdog_tau
+        p_frame = float(np.vdot(eps, eps)) / eps.size
+        decay = (1.0 - a) ** len(eps)
+        self._p_err = decay * self._p_err + (1.0 - decay) * p_frame
+        if not self.w.any():
+            self._p_free = self._p_err
+        elif self._p_err > cfg.watchdog_factor * self._p_free:
+            self.w[...] = 0.0
+            self.q[...] = 0.0
+            self.resets += 1
+
+    def _taps(self, win: np.ndarray, taps: int) -> np.ndarray:
+        """The first ``taps`` lags of a regressor window (no copy when all of them)."""
+        return win if taps == self._taps_x else win[:, :, :taps]
+
+    @property
+    def w_norm(self) -> float:
+        """Frobenius norm of all control filters, ||W||."""
+        return float(np.sqrt(np.sum(self.w * self.w)))

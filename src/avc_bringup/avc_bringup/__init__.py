@@ -1,0 +1,3 @@
+"""Graph descriptions, launcher, recorder, player, in-process pipeline and reports of Gearbox
+AVC.
+"""

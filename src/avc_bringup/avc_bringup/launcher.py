@@ -1,0 +1,547 @@
+"""Start a graph description as separate ROS 2 processes: ``./avc launch GRAPH [options]``.
+
+A graph description is a YAML file (``config/graphs/<name>.yaml`` of this package, or a path)::
+
+    description: the paper's FIR benchmark, lock-step
+    namespace: /rig1              # optional, for every node
+    nodes:
+      - name: plant                # node name (-r __node:=plant)
+        package: gear_plant_sim
+        executable: plant_node
+        params: [plant.yaml]       # files of config/params/ (or paths), --params-file each
+        parameters: {frame_size: 100}   # inline, -p k:=v (after the files: they win)
+        namespace: ''              # optional, relative to the graph's
+        remap: {plant/error: /rig1/accel}
+        ends_run: true             # its exit 0 completes the run (default: the node 'plant')
+
+Each node is started by its *installed* executable, resolved as ``ros2 run`` does
+(``get_package_prefix(pkg)/lib/<pkg>/<exe>``), with ``--ros-args``; its stdout and stderr go to
+``<log-dir>/<name>.log`` and ROS_LOG_DIR is ``<log-dir>/ros``. The run ends when the run-ending
+node exits 0 (the others are stopped, status 0), when any node fails (the others are stopped,
+status = that node's), or on SIGINT/SIGTERM (everything is stopped, status 130). Stopping sends
+SIGINT, then SIGTERM, then SIGKILL after bounded waits, and cleans Fast DDS shared memory after a
+SIGKILL.
+
+Programmatic use (tests, the demo): :func:`start_graph` returns a :class:`GraphHandle` with
+``wait(timeout)``, ``stop()`` and ``poll()``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any, Self
+
+import yaml
+
+PACKAGE = 'avc_bringup'
+NODE_KEYS = {'name', 'package', 'executable', 'params', 'parameters', 'namespace', 'remap',
+             'ends_run', 'args'}
+GRAPH_KEYS = {'description', 'namespace', 'nodes', 'duration_s'}
+#: Bounded waits of the stop sequence [s]: after SIGINT, after SIGTERM, after SIGKILL.
+STOP_WAITS = (5.0, 3.0, 2.0)
+EXIT_INTERRUPTED = 130
+
+
+class GraphError(ValueError):
+    """A graph description, override or executable that cannot be used (message says why)."""
+
+
+# -- descriptions ------------------------------------------------------------------------------
+def _config_dirs(kind: str) -> list[Path]:
+    """Where config/<kind>/ files are looked up: the installed share dir, then the source tree."""
+    dirs = []
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        dirs.append(Path(get_package_share_directory(PACKAGE)) / 'config' / kind)
+    except (ImportError, LookupError, ValueError):
+        pass
+    dirs.append(Path(__file__).resolve().parents[1] / 'config' / kind)
+    root = os.environ.get('AVC_ROOT')
+    if root:
+        dirs.append(Path(root) / 'src' / PACKAGE / 'config' / kind)
+    return dirs
+
+
+def find_config(kind: str, name: str, suffix: str = '.yaml') -> Path:
+    """Resolve a graph or params file given by name (``fir-benchmark``) or by path.
+
+    :param kind: ``'graphs'`` or ``'params'``.
+    :param name: a path to an existing file, or a file name (the suffix may be left out).
+    :raises GraphError: listing the places searched.
+    """
+    p = Path(name).expanduser()
+    if p.is_file():
+        return p.absolute()
+    names = [name] if name.endswith(suffix) else [name + suffix, name]
+    searched = []
+    for d in _config_dirs(kind):
+        for n in names:
+            if (d / n).is_file():
+                return (d / n).absolute()
+        searched.append(str(d))
+    available = sorted({f.stem for d in _config_dirs(kind) if d.is_dir() for f in d.glob('*'
+                                                                                       + suffix)})
+    raise GraphError(f'no {kind[:-1]} file {name!r} (searched {", ".join(searched)}); '
+                     f'available: {", ".join(available) or "none"}')
+
+
+def list_graphs() -> list[str]:
+    """Names of the graph descriptions shipped in config/graphs/."""
+    return sorted({f.stem for d in _config_dirs('graphs') if d.is_dir() for f in d.glob('*.yaml')})
+
+
+@dataclasses.dataclass
+class NodeSpec:
+    """One node of a graph description (see the module docstring)."""
+
+    name: str
+    package: str
+    executable: str
+    params: list[Path] = dataclasses.field(default_factory=list)
+    parameters: dict[str, Any] = dataclasses.field(default_factory=dict)
+    namespace: str = ''
+    remap: dict[str, str] = dataclasses.field(default_factory=dict)
+    ends_run: bool = False
+    args: list[str] = dataclasses.field(default_factory=list)
+
+
+@dataclasses.dataclass
+class Graph:
+    """A loaded graph description."""
+
+    name: str
+    nodes: list[NodeSpec]
+    namespace: str = ''
+    description: str = ''
+
+    def node(self, name: str) -> NodeSpec:
+        """The node called ``name``.
+
+        :raises GraphError: naming the nodes of the graph.
+        """
+        for n in self.nodes:
+            if n.name == name:
+                return n
+        raise GraphError(f'graph {self.name!r} has no node {name!r}; nodes: '
+                         f'{", ".join(n.name for n in self.nodes)}')
+
+    @property
+    def run_enders(self) -> list[NodeSpec]:
+        """Nodes whose exit 0 completes the run."""
+        marked = [n for n in self.nodes if n.ends_run]
+        return marked or [n for n in self.nodes if n.name == 'plant']
+
+
+def _join_ns(graph_ns: str, node_ns: str) -> str:
+    """The namespace of a node: its own if absolute, else under the graph's."""
+    base = node_ns if node_ns.startswith('/') else f'{graph_ns}/{node_ns}'
+    segs = [s for s in base.split('/') if s]
+    return '/' + '/'.join(segs) if segs else ''
+
+
+def load_graph(description: str | Path | Mapping[str, Any]) -> Graph:
+    """Load and check a graph description (a name, a path, or an already parsed mapping).
+
+    :raises GraphError: naming the missing or unknown key, or the unreadable file.
+    """
+    if isinstance(description, Mapping):
+        data, name = dict(description), str(description.get('name', 'graph'))
+    else:
+        path = find_config('graphs', str(description))
+        name = path.stem
+        try:
+            data = yaml.safe_load(path.read_text())
+        except (OSError, yaml.YAMLError) as err:
+            raise GraphError(f'cannot read graph {str(path)!r}: {err}') from None
+    if not isinstance(data, dict) or not isinstance(data.get('nodes'), list) or not data['nodes']:
+        raise GraphError(f'graph {name!r} must be a mapping with a non-empty list "nodes"')
+    unknown = set(data) - GRAPH_KEYS - {'name'}
+    if unknown:
+        raise GraphError(f'graph {name!r}: unknown key(s) {sorted(unknown)}; known: '
+                         f'{sorted(GRAPH_KEYS)}')
+    nodes = []
+    for i, entry in enumerate(data['nodes']):
+        if not isinstance(entry, dict):
+            raise GraphError(f'graph {name!r}: node #{i} must be a mapping')
+        missing = {'name', 'package', 'executable'} - set(entry)
+        bad = set(entry) - NODE_KEYS
+        if missing or bad:
+            raise GraphError(f'graph {name!r}: node #{i} ({entry.get("name", "?")}): '
+                             + (f'missing {sorted(missing)} ' if missing else '')
+                             + (f'unknown {sorted(bad)}; known: {sorted(NODE_KEYS)}' if bad
+                                else ''))
+        params = entry.get('params') or []
+        params = [params] if isinstance(params, str) else params
+        nodes.append(NodeSpec(
+            name=str(entry['name']), package=str(entry['package']),
+            executable=str(entry['executable']),
+            params=[find_config('params', str(p)) for p in params],
+            parameters=dict(entry.get('parameters') or {}),
+            namespace=str(entry.get('namespace') or ''),
+            remap={str(k): str(v) for k, v in (entry.get('remap') or {}).items()},
+            ends_run=bool(entry.get('ends_run', False)),
+            args=[str(a) for a in entry.get('args') or []]))
+    names = [n.name for n in nodes]
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        raise GraphError(f'graph {name!r}: duplicate node name(s) {dupes}')
+    return Graph(name=name, nodes=nodes, namespace=str(data.get('namespace') or ''),
+                 description=str(data.get('description') or ''))
+
+
+def apply_overrides(graph: Graph, sets: Iterable[str] = (), duration: float | None = None) -> None:
+    """Apply ``--set node.param=value`` (value parsed as YAML) and ``--duration S``.
+
+    :param graph: the graph, changed in place.
+    :param sets: ``node.param=value`` strings (``*.param=value`` sets it on every node).
+    :param duration: run length [s] given to the run-ending nodes as ``duration_s``.
+    :raises GraphError: for a malformed override or an unknown node.
+    """
+    for item in sets:
+        key, sep, raw = item.partition('=')
+        node, dot, pname = key.partition('.')
+        if not (sep and dot and node and pname):
+            raise GraphError(f'--set {item!r}: expected NODE.PARAM=VALUE, e.g. plant.frame_size=50')
+        try:
+            value = yaml.safe_load(raw) if raw.strip() else ''
+        except yaml.YAMLError:
+            value = raw
+        targets = graph.nodes if node == '*' else [graph.node(node)]
+        for spec in targets:
+            spec.parameters[pname] = value
+    if duration is not None:
+        if duration < 0:
+            raise GraphError(f'--duration must be >= 0 s, got {duration}')
+        for spec in graph.run_enders:
+            spec.parameters['duration_s'] = float(duration)
+
+
+# -- commands ----------------------------------------------------------------------------------
+def resolve_executable(package: str, executable: str) -> Path:
+    """The installed executable of a node, as ``ros2 run`` finds it.
+
+    :raises GraphError: if the package is not in the ament index or the file is missing.
+    """
+    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+    try:
+        prefix = get_package_prefix(package)
+    except (PackageNotFoundError, ValueError) as err:
+        raise GraphError(f'package {package!r} is not in the ament index ({err}); was the '
+                         'workspace built and sourced (./avc setup)?') from None
+    exe = Path(prefix) / 'lib' / package / executable
+    if not exe.is_file() or not os.access(exe, os.X_OK):
+        lib = Path(prefix) / 'lib' / package
+        found = sorted(p.name for p in lib.iterdir()) if lib.is_dir() else []
+        raise GraphError(f'no executable {executable!r} in package {package!r} ({exe}); '
+                         f'it has: {", ".join(found) or "none"}')
+    return exe
+
+
+def format_value(value: Any) -> str:
+    """A parameter value as rcl parses it after ``-p name:=`` (YAML, flow style).
+
+    A mapping (not a ROS parameter type) becomes its YAML text, a string parameter, e.g. the
+    plant's ``plant_options``.
+    """
+    if isinstance(value, dict):
+        value = yaml.safe_dump(value, default_flow_style=True, width=10**6).strip()
+    text = yaml.safe_dump(value, default_flow_style=True, width=10**6).strip()
+    text = text.removesuffix('\n...')
+    return text.removesuffix('...').strip()
+
+
+def ros_parameters(spec: NodeSpec) -> dict[str, Any]:
+    """The node's inline parameters as ROS parameter values (mappings become YAML strings)."""
+    return {k: yaml.safe_dump(v, default_flow_style=True, width=10**6).strip()
+            if isinstance(v, dict) else v for k, v in spec.parameters.items()}
+
+
+def node_namespace(graph: Graph, spec: NodeSpec) -> str:
+    """The node's namespace ('' for the root): its own if absolute, else under the graph's."""
+    return _join_ns(graph.namespace, spec.namespace)
+
+
+def node_command(spec: NodeSpec, graph_namespace: str = '') -> list[str]:
+    """The full command line of one node (installed executable + ``--ros-args``)."""
+    cmd = [str(resolve_executable(spec.package, spec.executable)), *spec.args, '--ros-args']
+    for f in spec.params:
+        cmd += ['--params-file', str(f)]
+    for k, v in spec.parameters.items():
+        cmd += ['-p', f'{k}:={format_value(v)}']
+    for src, dst in spec.remap.items():
+        cmd += ['-r', f'{src}:={dst}']
+    ns = _join_ns(graph_namespace, spec.namespace)
+    if ns:
+        cmd += ['-r', f'__ns:={ns}']
+    cmd += ['-r', f'__node:={spec.name}']
+    return cmd
+
+
+# -- processes ---------------------------------------------------------------------------------
+def _fastdds_shm_clean() -> None:
+    tool = shutil.which('fastdds') or str(Path(sys.prefix) / 'bin' / 'fastdds')
+    if Path(tool).exists():
+        subprocess.run([tool, 'shm', 'clean'], stdout=subprocess.DEVNULL,
+                       stderr=subprocess.DEVNULL, timeout=20, check=False)
+
+
+@dataclasses.dataclass
+class NodeProcess:
+    """A started node process."""
+
+    spec: NodeSpec
+    cmd: list[str]
+    log_path: Path
+    popen: subprocess.Popen
+
+    @property
+    def returncode(self) -> int | None:
+        """Exit status once it ended (negative: killed by that signal), else None."""
+        return self.popen.poll()
+
+
+def _status(rc: int) -> int:
+    return 128 - rc if rc < 0 else rc
+
+
+class GraphHandle:
+    """A running graph: one process per node."""
+
+    def __init__(self, graph: Graph, processes: list[NodeProcess], log_dir: Path,
+                 domain_id: int) -> None:
+        self.graph = graph
+        self.processes = {p.spec.name: p for p in processes}
+        self.log_dir = log_dir
+        self.domain_id = domain_id
+        self.result: int | None = None
+        self.reason = ''
+        self.killed: list[str] = []
+
+    def poll(self) -> int | None:
+        """Check the processes once; return the run's status once it ended, else None.
+
+        The run ends when a run-ending node exits 0 (status 0), when any node exits with an
+        error (its status) or when every node has exited.
+        """
+        if self.result is not None:
+            return self.result
+        enders = {n.name for n in self.graph.run_enders}
+        ended = {name: p.returncode for name, p in self.processes.items()
+                 if p.returncode is not None}
+        failed = {n: rc for n, rc in ended.items() if rc != 0}
+        if failed:
+            name, rc = next(iter(failed.items()))
+            self._end(_status(rc), f'node {name!r} failed with status {_status(rc)} (log: '
+                      f'{self.processes[name].log_path})')
+        elif any(ended.get(n) == 0 for n in enders):
+            self._end(0, 'run complete')
+        elif len(ended) == len(self.processes):
+            self._end(0, 'every node exited')
+        return self.result
+
+    def _end(self, status: int, reason: str) -> None:
+        self.result, self.reason = status, reason
+        self._stop_all()
+
+    def wait(self, timeout: float | None = None, interval: float = 0.05) -> int | None:
+        """Wait for the run to end (see :meth:`poll`); the remaining nodes are stopped.
+
+        :param timeout: wall time to wait [s] (None: forever).
+        :return: the run's status, or None on timeout (the graph keeps running).
+        """
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if deadline is not None and time.monotonic() > deadline:
+                return None
+            time.sleep(interval)
+        return self.result
+
+    def stop(self, reason: str = 'stopped') -> int:
+        """Stop every node (SIGINT, SIGTERM, SIGKILL); return the run's status.
+
+        A graph stopped before its end has status 130 unless a node failed first.
+        """
+        if self.poll() is None:
+            self._stop_all()
+            self.result, self.reason = EXIT_INTERRUPTED, reason
+        return self.result
+
+    def _stop_all(self) -> None:
+        """Stop the remaining processes: SIGINT, then SIGTERM, then SIGKILL (bounded waits)."""
+        alive = [p for p in self.processes.values() if p.returncode is None]
+        for sig, wait in zip((signal.SIGINT, signal.SIGTERM, signal.SIGKILL), STOP_WAITS,
+                             strict=True):
+            for p in alive:
+                if p.returncode is None:
+                    with contextlib.suppress(ProcessLookupError):
+                        p.popen.send_signal(sig)
+                    if sig == signal.SIGKILL:
+                        self.killed.append(p.spec.name)
+            deadline = time.monotonic() + wait
+            while time.monotonic() < deadline and any(p.returncode is None for p in alive):
+                time.sleep(0.02)
+            alive = [p for p in alive if p.returncode is None]
+            if not alive:
+                break
+        if self.killed:
+            _fastdds_shm_clean()
+
+    def returncodes(self) -> dict[str, int | None]:
+        """Exit status of each node (None: still running)."""
+        return {name: p.returncode for name, p in self.processes.items()}
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def default_domain_id() -> int:
+    """ROS_DOMAIN_ID from the environment, else one derived from the pid (0-101)."""
+    env = os.environ.get('ROS_DOMAIN_ID', '')
+    return int(env) if env.isdigit() else os.getpid() % 102
+
+
+def start_graph(description: str | Path | Mapping[str, Any] | Graph,
+                domain_id: int | None = None, log_dir: str | Path | None = None,
+                sets: Sequence[str] = (), duration: float | None = None,
+                env: Mapping[str, str] | None = None) -> GraphHandle:
+    """Start every node of a graph description as its own process.
+
+    :param description: graph name, path, parsed mapping or :class:`Graph`.
+    :param domain_id: ROS_DOMAIN_ID of the run (0-101; default: :func:`default_domain_id`).
+    :param log_dir: directory for ``<node>.log`` and ``ros/`` (default: log/launch/<graph>-<t>).
+    :param sets: ``node.param=value`` overrides.
+    :param duration: run length [s] of the run-ending nodes (``duration_s``).
+    :param env: extra environment variables for the nodes.
+    :raises GraphError: before anything is started, for a bad description or executable.
+    """
+    graph = description if isinstance(description, Graph) else load_graph(description)
+    apply_overrides(graph, sets, duration)
+    domain = default_domain_id() if domain_id is None else int(domain_id)
+    if not 0 <= domain <= 101:
+        raise GraphError(f'domain id must be in 0..101 (Fast DDS ports), got {domain}')
+    commands = [(spec, node_command(spec, graph.namespace)) for spec in graph.nodes]
+    if log_dir is None:
+        root = Path(os.environ.get('AVC_ROOT', '.'))
+        log_dir = root / 'log' / 'launch' / f'{graph.name}-{time.strftime("%Y%m%d-%H%M%S")}'
+    log_dir = Path(log_dir)
+    (log_dir / 'ros').mkdir(parents=True, exist_ok=True)
+    child_env = dict(os.environ)
+    child_env.update({'ROS_DOMAIN_ID': str(domain), 'ROS_LOG_DIR': str(log_dir / 'ros'),
+                      'ROS_AUTOMATIC_DISCOVERY_RANGE':
+                          os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST'),
+                      'PYTHONUNBUFFERED': '1', 'RCUTILS_COLORIZED_OUTPUT': '0'})
+    child_env.update(env or {})
+    processes: list[NodeProcess] = []
+    handle = GraphHandle(graph, processes, log_dir, domain)
+    try:
+        for spec, cmd in commands:
+            log_path = log_dir / f'{spec.name}.log'
+            with open(log_path, 'w') as log:
+                log.write('$ ' + ' '.join(cmd) + '\n')
+                log.flush()
+                popen = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log,
+                                         stderr=subprocess.STDOUT, env=child_env,
+                                         start_new_session=True)
+            processes.append(NodeProcess(spec, cmd, log_path, popen))
+            handle.processes[spec.name] = processes[-1]
+    except OSError as err:
+        handle.stop()
+        raise GraphError(f'cannot start node {spec.name!r}: {err}') from None
+    return handle
+
+
+# -- command line ------------------------------------------------------------------------------
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog='avc launch', description='Start a graph description as '
+                                'separate ROS 2 processes (one per node).')
+    p.add_argument('graph', nargs='?', help='graph name in config/graphs/ or a YAML path')
+    p.add_argument('--domain-id', type=int, default=None,
+                   help='ROS_DOMAIN_ID, 0-101 (default: $ROS_DOMAIN_ID or from the pid)')
+    p.add_argument('--duration', type=float, default=None,
+                   help='run length [s] (duration_s of the plant); 0 runs until Ctrl-C')
+    p.add_argument('--set', dest='sets', action='append', default=[], metavar='NODE.PARAM=VALUE',
+                   help='parameter override (repeatable); NODE may be * for every node')
+    p.add_argument('--log-dir', default=None, help='directory for the per-node log files')
+    p.add_argument('--timeout', type=float, default=None,
+                   help='wall-clock limit [s]: stop the graph and fail when it is exceeded')
+    p.add_argument('--print', dest='print_only', action='store_true',
+                   help='print the node commands and exit')
+    p.add_argument('--list', action='store_true', help='list the available graphs')
+    return p
+
+
+def _tail(path: Path, lines: int = 15) -> str:
+    try:
+        return ''.join(path.read_text(errors='replace').splitlines(True)[-lines:])
+    except OSError:
+        return ''
+
+
+def say(text: str) -> None:
+    """Print a launcher message on stderr."""
+    print(f'[launch] {text}', file=sys.stderr, flush=True)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``./avc launch``: start the graph, wait for its end, stop everything; return the status."""
+    args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    if args.list or not args.graph:
+        print('\n'.join(list_graphs()) or '(no graphs)')
+        return 0 if args.list else 2
+    try:
+        graph = load_graph(args.graph)
+        apply_overrides(graph, args.sets, args.duration)
+        if args.print_only:
+            for spec in graph.nodes:
+                print(' '.join(node_command(spec, graph.namespace)))
+            return 0
+        handle = start_graph(graph, args.domain_id, args.log_dir)
+    except GraphError as err:
+        say(f'error: {err}')
+        return 2
+    say(f'graph {graph.name!r}: {len(handle.processes)} nodes, ROS_DOMAIN_ID={handle.domain_id}, '
+        f'logs in {handle.log_dir}')
+    stop_requested: list[int] = []
+
+    def on_signal(signum: int, _frame: object) -> None:
+        stop_requested.append(signum)
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    t0 = time.monotonic()
+    try:
+        while handle.poll() is None:
+            if stop_requested:
+                say('stopping (signal)')
+                handle.stop('interrupted')
+                break
+            if args.timeout is not None and time.monotonic() - t0 > args.timeout:
+                say(f'error: wall-clock timeout of {args.timeout} s exceeded; stopping')
+                handle.stop('timeout')
+                handle.result = 124
+                break
+            time.sleep(0.05)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    status = handle.result if handle.result is not None else 1
+    for name, rc in handle.returncodes().items():
+        say(f'  {name}: exit {rc}' + (' (killed)' if name in handle.killed else ''))
+    say(f'{handle.reason}; status {status} after {time.monotonic() - t0:.1f} s')
+    if status not in (0, EXIT_INTERRUPTED):
+        for p in handle.processes.values():
+            if p.returncode not in (0, None, -signal.SIGINT):
+                say(f'last lines of {p.log_path}:\n{_tail(p.log_path)}')
+    return status

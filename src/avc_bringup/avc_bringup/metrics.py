@@ -1,0 +1,64 @@
+"""Figures of merit of a run (pure numpy): attenuation, convergence time, divergence.
+
+All take the error e and the disturbance d (the error without control) as (T, K) arrays of the
+control phase (sample 0 = start of control) and average over the K sensors.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: A run has diverged when |e| exceeds this multiple of max |d| (or any value is non-finite).
+DIVERGENCE_FACTOR = 1000.0
+
+
+def attenuation_db(e: np.ndarray, d: np.ndarray, tail: float = 0.2) -> float:
+    """10 log10(mean e^2 / mean d^2) over the last ``tail`` fraction of the samples [dB]."""
+    start = round(len(e) * (1.0 - tail))
+    pe = float(np.mean(np.square(e[start:])))
+    pd = float(np.mean(np.square(d[start:])))
+    if pd == 0.0:
+        return float('nan')
+    if pe == 0.0:
+        return float('-inf')
+    return 10.0 * np.log10(pe / pd)
+
+
+def sliding_attenuation_db(e: np.ndarray, d: np.ndarray, window: int) -> np.ndarray:
+    """Attenuation over a sliding window of ``window`` samples, one value per window end [dB].
+
+    Entry m covers samples m .. m + window - 1.
+    """
+    ce = np.concatenate(([0.0], np.cumsum(np.sum(np.square(e), axis=1))))
+    cd = np.concatenate(([0.0], np.cumsum(np.sum(np.square(d), axis=1))))
+    pe = ce[window:] - ce[:-window]
+    pd = cd[window:] - cd[:-window]
+    with np.errstate(divide='ignore', invalid='ignore'):
+        return 10.0 * np.log10(np.maximum(pe, 0.0) / pd)
+
+
+def time_to_db(e: np.ndarray, d: np.ndarray, fs: float, level_db: float = -20.0,
+               window_s: float = 0.01) -> float | None:
+    """First time [s] (window end) at which the sliding attenuation reaches ``level_db``.
+
+    None if it never does.
+    """
+    window = max(1, round(window_s * fs))
+    if len(e) < window:
+        return None
+    att = sliding_attenuation_db(e, d, window)
+    hits = np.flatnonzero(att <= level_db)
+    return None if len(hits) == 0 else float((hits[0] + window) / fs)
+
+
+def diverged(e: np.ndarray, d: np.ndarray, factor: float = DIVERGENCE_FACTOR) -> bool:
+    """True if e has a non-finite value or |e| exceeds ``factor`` x max |d|."""
+    if not np.all(np.isfinite(e)):
+        return True
+    bound = factor * float(np.max(np.abs(d))) if d.size else np.inf
+    return bool(np.max(np.abs(e), initial=0.0) > bound)
+
+
+def to_db(power_ratio: float) -> float:
+    """10 log10 of a power ratio, -inf for 0."""
+    return float('-inf') if power_ratio <= 0 else float(10.0 * np.log10(power_ratio))

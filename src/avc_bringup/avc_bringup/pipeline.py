@@ -1,0 +1,297 @@
+"""The in-process pipeline: plant, controller, identifier and drive cores chained without ROS.
+
+It runs the same cores in the same order as the lock-step ROS graph (DESIGN.md §4), so that for
+the same seed and frame size both give the same numbers::
+
+    x      = plant.reference(N)                 plant/reference[k]
+    v'     = identifier.probe(N)                spid/probe[k]
+    y, q   = controller.control(x, S_hat)       anc/control[k]   (S_hat in force for frame k)
+    u      = drive.drive(y, v')                 actuator/drive[k]
+    e      = plant.step(u)                      plant/error[k]
+    e_w,e_s = identifier.update(e, v', q)       spid/error_w[k], spid/estimate, spid/probe[k+1]
+    controller.update(e, e_w, e_s)
+
+Method presets: 'modified' (the paper's Fig. 13: Q(z), W on e_w, energy-weighted probe),
+'eriksson' (Fig. 12: constant-variance probe, W on the raw error) and 'fxlms-true-s' (standard
+FxLMS with S_hat = the true S, no probe).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from actuator_driver.drive import DriveConfig, DriveCore
+from anc_controller.fxlms import AdaptiveController, ControllerConfig
+from avc_bringup import metrics
+from gear_plant_sim.fir_benchmark import S_EQ18, FirBenchmarkConfig, FirBenchmarkPlant
+from gear_plant_sim.plant_core import Plant
+from secondary_path_id.identifier import IdentifierConfig, OnlineIdentifier, delta_s_db
+
+METHODS = ('modified', 'eriksson', 'fxlms-true-s')
+PLANTS = ('fir-benchmark',)
+
+#: Secondary-path changes of the tracking scenarios (applied to every path at ``change_at_s``).
+PATH_CHANGES: dict[str, Callable[[np.ndarray], np.ndarray]] = {
+    'sign-flip': lambda s: -s,
+    'delay6': lambda s: np.concatenate((np.zeros(s.shape[:-1] + (6,)), s), axis=-1),
+    'gain0.3': lambda s: 0.3 * s,
+    'gain3': lambda s: 3.0 * s,
+}
+
+
+@dataclass
+class RunConfig:
+    """One run: the plant, the method and every parameter of the cores."""
+
+    plant: str = 'fir-benchmark'
+    method: str = 'modified'
+    fs: float = 10_000.0
+    frame: int = 1
+    duration_s: float = 1.0
+    preid_s: float = 0.0
+    seed: int = 0
+    taps: int = 32
+    mu_w: float = 0.01
+    mu_q: float = ControllerConfig.mu_q
+    mu_s: float = IdentifierConfig.mu_s
+    probe_variance: float = 0.001
+    normalized: bool = False
+    leak_w: float = 0.0
+    tone_hz: float = 500.0
+    harmonics: tuple[tuple[int, float], ...] = ()
+    ref_noise_std: float = 0.0
+    meas_noise_std: float = 0.0
+    change_at_s: float | None = None
+    change: str = 'sign-flip'
+    decentralized: bool = False
+    plant_options: dict[str, Any] = field(default_factory=dict)
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first bad value."""
+        if self.method not in METHODS:
+            raise ValueError(f'method must be one of {", ".join(METHODS)}, got {self.method!r}')
+        if self.plant not in PLANTS:
+            raise ValueError(f'plant must be one of {", ".join(PLANTS)}, got {self.plant!r}')
+        if not 1 <= self.frame <= 10_000:
+            raise ValueError(f'frame must be in [1, 10000] samples, got {self.frame}')
+        if not self.duration_s > 0 or self.preid_s < 0:
+            raise ValueError('duration_s must be > 0 and preid_s >= 0 [s]')
+        if self.change not in PATH_CHANGES:
+            raise ValueError(f'change must be one of {", ".join(PATH_CHANGES)}, got {self.change!r}')
+
+    @property
+    def preid_samples(self) -> int:
+        """Samples of offline pre-identification before control starts."""
+        return int(round(self.preid_s * self.fs))
+
+    @property
+    def control_samples(self) -> int:
+        """Samples of the control phase (the metrics cover these)."""
+        return int(round(self.duration_s * self.fs))
+
+    def seeds(self) -> tuple[int, int]:
+        """(plant seed, probe seed), derived from ``seed`` (graph and pipeline use the same)."""
+        plant_seed, probe_seed = np.random.SeedSequence(self.seed).generate_state(2, np.uint64)
+        return int(plant_seed), int(probe_seed >> np.uint64(1))
+
+    def controller_config(self) -> ControllerConfig:
+        """The controller's parameters for this run."""
+        method = {'modified': 'modified', 'eriksson': 'eriksson', 'fxlms-true-s': 'fxlms'}
+        return ControllerConfig(method=method[self.method], taps_w=self.taps, taps_q=self.taps,
+                                mu_w=self.mu_w, mu_q=self.mu_q, leak_w=self.leak_w,
+                                normalized=self.normalized, decentralized=self.decentralized,
+                                adapt_after=self.preid_samples)
+
+    def identifier_config(self) -> IdentifierConfig:
+        """The identifier's parameters for this run."""
+        probe = {'modified': 'energy', 'eriksson': 'constant', 'fxlms-true-s': 'off'}
+        return IdentifierConfig(taps=self.taps, mu_s=self.mu_s, probe=probe[self.method],
+                                probe_variance=self.probe_variance,
+                                use_q=self.method == 'modified', decentralized=self.decentralized,
+                                preid_samples=self.preid_samples, seed=self.seeds()[1])
+
+    def plant_config(self) -> FirBenchmarkConfig:
+        """The FIR benchmark plant's parameters for this run."""
+        cfg = FirBenchmarkConfig(fs=self.fs, tone_hz=self.tone_hz, harmonics=self.harmonics,
+                                 ref_noise_std=self.ref_noise_std,
+                                 meas_noise_std=self.meas_noise_std, seed=self.seeds()[0],
+                                 **self.plant_options)
+        if self.change_at_s is not None:
+            cfg.change_at = self.preid_samples + int(round(self.change_at_s * self.fs))
+            cfg.secondary_after = PATH_CHANGES[self.change](np.asarray(cfg.secondary))
+        return cfg
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready parameters."""
+        return dataclasses.asdict(self)
+
+
+@dataclass
+class Cores:
+    """The four cores of one run, wired as the graph wires them."""
+
+    plant: Plant
+    controller: AdaptiveController
+    identifier: OnlineIdentifier
+    drive: DriveCore
+    s_true: np.ndarray | None
+
+
+def build_cores(run: RunConfig, *, reference: np.ndarray | None = None,
+                disturbance: np.ndarray | None = None,
+                probe_source: np.ndarray | None = None) -> Cores:
+    """Make the plant and the cores for ``run`` (signals may be injected, see the cores)."""
+    run.validate()
+    plant = FirBenchmarkPlant(run.plant_config(), reference=reference, disturbance=disturbance)
+    s_true = plant.secondary_path(run.taps)
+    i, j, k = plant.num_references, plant.num_actuators, plant.num_errors
+    fixed = s_true if run.method == 'fxlms-true-s' else None
+    controller = AdaptiveController(run.controller_config(), i, j, k, run.taps, fixed_s_hat=fixed)
+    identifier = OnlineIdentifier(run.identifier_config(), j, k, probe_source=probe_source)
+    return Cores(plant, controller, identifier, DriveCore(DriveConfig(), j), s_true)
+
+
+@dataclass
+class RunResult:
+    """Signals (control phase only, sample 0 = start of control) and figures of a run."""
+
+    config: RunConfig
+    fs: float
+    e: np.ndarray
+    d: np.ndarray
+    e_w: np.ndarray
+    y: np.ndarray
+    v: np.ndarray
+    u: np.ndarray
+    w_norm: np.ndarray
+    probe_gain: np.ndarray
+    s_hat: np.ndarray
+    s_true: np.ndarray | None
+    s_hat_snapshots: dict[float, np.ndarray]
+    wall_time_s: float
+    diverged: bool
+
+    def summary(self) -> dict[str, Any]:
+        """The figures of merit (JSON-ready)."""
+        ok = not self.diverged
+        delta = None
+        if self.s_true is not None and self.config.method != 'fxlms-true-s' and ok:
+            delta = delta_s_db(self.s_true, self.s_hat)
+        return {
+            'attenuation_db': metrics.attenuation_db(self.e, self.d) if ok else None,
+            'time_to_20db_s': metrics.time_to_db(self.e, self.d, self.fs) if ok else None,
+            'delta_s_db': delta,
+            'diverged': self.diverged,
+            'final_w_norm': float(self.w_norm[-1]) if len(self.w_norm) else 0.0,
+            'mu_max_eq20': mu_max_eq20(self),
+            'samples': len(self.e),
+            'wall_time_s': self.wall_time_s,
+            'params': self.config.to_dict(),
+        }
+
+
+def mu_max_eq20(result: RunResult) -> float | None:
+    """Eq. 20 bound 2 / (P_x L) with P_x the power of the reference filtered by the true S."""
+    if result.s_true is None:
+        return None
+    cores = build_cores(dataclasses.replace(result.config, duration_s=0.1, preid_s=0.0,
+                                            change_at_s=None))
+    x = cores.plant.reference(int(0.1 * result.fs))
+    from scipy.signal import lfilter  # only needed for this report
+
+    p_x = max(float(np.mean(lfilter(s, 1.0, x[:, i]) ** 2))
+              for s in result.s_true.reshape(-1, result.s_true.shape[-1])
+              for i in range(x.shape[1]))
+    return 2.0 / (p_x * result.config.taps) if p_x > 0 else None
+
+
+def run(config: RunConfig, *, snapshots_s: Sequence[float] = (), progress: bool | None = None,
+        reference: np.ndarray | None = None, disturbance: np.ndarray | None = None,
+        probe_source: np.ndarray | None = None) -> RunResult:
+    """Run pre-identification (if any) and control; return signals and figures.
+
+    :param config: the run.
+    :param snapshots_s: times [s from the start of control] at which to keep S_hat.
+    :param progress: show a progress bar (default: when the run is long and stderr a tty).
+    """
+    cores = build_cores(config, reference=reference, disturbance=disturbance,
+                        probe_source=probe_source)
+    plant, ctl, ident, drive = cores.plant, cores.controller, cores.identifier, cores.drive
+    n_pre, n_ctl, n = config.preid_samples, config.control_samples, config.frame
+    total = n_pre + n_ctl
+    k, j = plant.num_errors, plant.num_actuators
+    rec = {name: np.zeros((total, width)) for name, width in
+           (('e', k), ('d', k), ('e_w', k), ('y', j), ('v', j), ('u', j))}
+    frames = -(-total // n)
+    w_norm, gain = np.zeros(frames), np.zeros(frames)
+    snap_at = sorted((n_pre + int(round(t * config.fs)), t) for t in snapshots_s)
+    snapshots: dict[float, np.ndarray] = {}
+    use_estimate = config.method != 'fxlms-true-s'
+    show = progress if progress is not None else (sys.stderr.isatty() and total > 50_000)
+    bar = _progress_bar(frames) if show else None
+    d_max = 0.0
+    is_diverged = False
+    t0 = time.perf_counter()
+    for f in range(frames):
+        a = f * n
+        m = min(n, total - a)
+        while snap_at and snap_at[0][0] <= a:
+            snapshots[snap_at.pop(0)[1]] = ident.s_hat.copy()
+        x = plant.reference(m)
+        v = ident.probe(m)
+        out = ctl.control(x, ident.s_hat if use_estimate else None)
+        u = drive.drive(out.y, v)
+        pf = plant.step(u)
+        idout = ident.update(pf.error, v, out.q)
+        ctl.update(pf.error, idout.e_w, idout.e_s)
+        sl = slice(a, a + m)
+        d = pf.disturbance if pf.disturbance is not None else np.full_like(pf.error, np.nan)
+        for name, val in (('e', pf.error), ('d', d), ('e_w', idout.e_w), ('y', out.y),
+                          ('v', v), ('u', u)):
+            rec[name][sl] = val
+        w_norm[f], gain[f] = ctl.w_norm, float(np.mean(ident.gain))
+        # Stop early once the run has clearly diverged (|e| > 1000 max |d| so far, or NaN).
+        d_max = max(d_max, float(np.max(np.abs(d), initial=0.0)))
+        e_max = float(np.max(np.abs(pf.error), initial=0.0))
+        if not np.isfinite(e_max) or (d_max > 0 and e_max > metrics.DIVERGENCE_FACTOR * d_max):
+            is_diverged = True
+            break
+        if bar:
+            bar(f + 1)
+    wall = time.perf_counter() - t0
+    if bar:
+        bar(frames, done=True)
+    while snap_at:
+        snapshots[snap_at.pop(0)[1]] = ident.s_hat.copy()
+    first_frame = n_pre // n
+    ctl_part = {name: arr[n_pre:] for name, arr in rec.items()}
+    if not is_diverged:
+        is_diverged = metrics.diverged(ctl_part['e'], ctl_part['d'])
+    return RunResult(config=config, fs=config.fs, **ctl_part, w_norm=w_norm[first_frame:],
+                     probe_gain=gain[first_frame:], s_hat=ident.s_hat.copy(),
+                     s_true=cores.plant.secondary_path(config.taps), s_hat_snapshots=snapshots,
+                     wall_time_s=wall, diverged=is_diverged)
+
+
+def _progress_bar(total: int) -> Callable[..., None]:
+    """A tqdm bar updated with the absolute frame count."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, unit='frame', file=sys.stderr, leave=False, mininterval=0.5)
+
+    def update(count: int, done: bool = False) -> None:
+        bar.update(count - bar.n)
+        if done:
+            bar.close()
+
+    return update
+
+
+__all__ = ['METHODS', 'S_EQ18', 'Cores', 'RunConfig', 'RunResult', 'build_cores', 'run']

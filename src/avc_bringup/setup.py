@@ -1,0 +1,33 @@
+"""Setup script of the avc_bringup package (ament_python)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'avc_bringup'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', glob('config/*.*')),
+        ('share/' + package_name + '/config/graphs', glob('config/graphs/*.yaml')),
+        ('share/' + package_name + '/config/params', glob('config/params/*.yaml')),
+        ('share/' + package_name + '/launch', glob('launch/*')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='Gearbox AVC developers',
+    maintainer_email='avc@example.org',
+    description=(
+        "Graph descriptions, launcher, recorder, player, in-process "
+        "pipeline and reports of Gearbox AVC."
+    ),
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [],
+    },
+)

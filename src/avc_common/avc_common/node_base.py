@@ -1,0 +1,226 @@
+"""The base of every Gearbox AVC node: diagnostics, monitors, joins and the Jazzy main loop.
+
+:class:`AvcNode` adds to rclpy's Node:
+
+* ``declare_config(config)``: ROS parameters from a config dataclass (:mod:`avc_common.params`);
+* ``make_join(...)``: a :class:`~avc_common.join.FrameJoin` whose refusals are logged
+  (throttled) and counted on ``/diagnostics``;
+* ``/diagnostics``: one DiagnosticStatus per node, once per ``diagnostics_period`` of wall time,
+  with the node's counters (processed frames, misses, ...) and every join's counters
+  (``<join>/refused/<reason>``); level WARN once a frame was refused or missed;
+* ``monitor(values, frame_index)``: decimated scalar topics ``monitor/<name>``
+  (std_msgs/Float64), published every ``monitor_decimation`` frames;
+* ``finish(code)``: end the run; :func:`run_node` then returns ``code``.
+
+:func:`run_node` is the Jazzy main pattern (init, EventsExecutor driven by spin_once so that
+SIGINT/SIGTERM stop it, KeyboardInterrupt/ExternalShutdownException, destroy_node and
+try_shutdown), so that a node's ``main()`` is ``sys.exit(run_node(MyNode, args))``. A
+:class:`~avc_common.config.ConfigError` raised while the node is built becomes a one-line error
+and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections import Counter
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from std_msgs.msg import Float64
+
+from avc_common.config import ConfigError
+from avc_common.join import FrameJoin
+from avc_common.params import ConfigParameters
+from avc_common.qos import MONITOR
+
+#: Exit status of a node that could not start because of its configuration.
+EXIT_CONFIG = 2
+
+
+class AvcNode(Node):
+    """rclpy Node with the project's diagnostics, monitors, joins and run control."""
+
+    def __init__(self, node_name: str, diagnostics_period: float = 1.0,
+                 monitor_decimation: int = 10, **kwargs: Any) -> None:
+        """Create the node and its /diagnostics publisher and wall-clock timer.
+
+        :param node_name: default node name (remappable with ``__node:=``).
+        :param diagnostics_period: wall time between /diagnostics messages [s].
+        :param monitor_decimation: frames between two monitor/* samples.
+        :param kwargs: passed to rclpy's Node.
+        """
+        super().__init__(node_name, **kwargs)
+        self.exit_code: int | None = None
+        self.counters: Counter[str] = Counter()
+        self.monitor_decimation = monitor_decimation
+        self.status_message = 'starting'
+        self.peers_ready = False
+        self._joins: dict[str, FrameJoin] = {}
+        self._monitor_pubs: dict[str, Any] = {}
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', MONITOR)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._diag_timer = self.create_timer(diagnostics_period, self.publish_diagnostics,
+                                             clock=self._steady)
+
+    # -- configuration --------------------------------------------------------------------
+    def declare_config(self, config: Any, prefix: str = '', read_only: Sequence[str] = (),
+                       on_change: Any = None, strict: bool = False) -> Any:
+        """Declare the parameters of a config dataclass; return the config with the values.
+
+        The returned instance is updated in place when a parameter changes at run time.
+
+        :param config: dataclass instance (defaults) or class.
+        :param prefix: parameter name prefix.
+        :param read_only: field names that must not change at run time.
+        :param on_change: called with (field name, value) after a run-time change.
+        :param strict: refuse bad start-up values with ConfigError instead of using defaults.
+        """
+        params = ConfigParameters(self, config, prefix, read_only, strict, on_change)
+        for msg in params.refused_at_start:
+            self.counters['refused_parameters'] += 1
+            self.status_message = msg
+        return params.config
+
+    # -- joins ----------------------------------------------------------------------------
+    def make_join(self, name: str, **kwargs: Any) -> FrameJoin:
+        """A FrameJoin reported on /diagnostics as ``name``, refusals logged (throttled).
+
+        :param name: the join's name in diagnostics and log lines.
+        :param kwargs: FrameJoin arguments.
+        """
+        def refuse(inp: str, reason: str, message: str) -> None:
+            self.get_logger().warning(f'{name}: refused a frame on {inp!r} ({reason}): {message}',
+                                      throttle_duration_sec=1.0)
+
+        join = FrameJoin(on_refuse=refuse, **kwargs)
+        self._joins[name] = join
+        return join
+
+    # -- monitors and diagnostics ---------------------------------------------------------
+    def monitor(self, values: dict[str, float], frame_index: int | None = None) -> None:
+        """Publish scalars on ``monitor/<name>``, every ``monitor_decimation`` frames.
+
+        :param values: name -> value.
+        :param frame_index: frame counter; None publishes unconditionally.
+        """
+        if frame_index is not None and frame_index % self.monitor_decimation:
+            return
+        for key, value in values.items():
+            pub = self._monitor_pubs.get(key)
+            if pub is None:
+                pub = self._monitor_pubs[key] = self.create_publisher(
+                    Float64, f'monitor/{key}', MONITOR)
+            pub.publish(Float64(data=float(value)))
+
+    def diagnostic_values(self) -> dict[str, Any]:
+        """All counters reported on /diagnostics (override to add more)."""
+        values: dict[str, Any] = dict(self.counters)
+        for name, join in self._joins.items():
+            values.update({f'{name}/{k}': v for k, v in join.status().items()})
+        return values
+
+    def diagnostic_level(self) -> bytes:
+        """OK, or WARN once a frame was refused or missed (override for more)."""
+        bad = self.counters.get('missed_frames', 0) + sum(j.refused_total
+                                                          for j in self._joins.values())
+        return DiagnosticStatus.WARN if bad else DiagnosticStatus.OK
+
+    def publish_diagnostics(self) -> None:
+        """Publish this node's DiagnosticStatus on /diagnostics."""
+        status = DiagnosticStatus(level=self.diagnostic_level(),
+                                  name=self.get_fully_qualified_name(),
+                                  message=self.status_message, hardware_id=self.get_name())
+        status.values = [KeyValue(key=str(k), value=str(v))
+                         for k, v in self.diagnostic_values().items()]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._diag_pub.publish(msg)
+
+    # -- start-up -------------------------------------------------------------------------
+    def wait_for_peers(self, requirements: dict[str, tuple[Callable[[], int], int]],
+                       timeout: float, on_ready: Callable[[], None]) -> None:
+        """Call ``on_ready`` once every count reaches its minimum; fail after ``timeout``.
+
+        Polled by a 50 ms wall-clock timer; sets ``peers_ready`` before calling ``on_ready``.
+        On timeout the node finishes with status 1 and a message listing what is missing.
+        A volatile reliable sample published before the publisher has matched a subscriber is
+        not delivered to it, so every lock-step output waits for its own subscription count.
+
+        :param requirements: what -> (count function, minimum), e.g.
+            ``{'plant/error subscribers': (pub.get_subscription_count, 2)}``.
+        :param timeout: wall time [s].
+        :param on_ready: called once, from the timer callback.
+        """
+        t0 = self._steady.now()
+
+        def poll() -> None:
+            counts = {name: (count(), want) for name, (count, want) in requirements.items()}
+            if all(have >= want for have, want in counts.values()):
+                timer.cancel()
+                self.status_message = 'running'
+                self.peers_ready = True
+                on_ready()
+                return
+            if (self._steady.now() - t0).nanoseconds * 1e-9 > timeout:
+                timer.cancel()
+                missing = ', '.join(f'{name}: {have} of {want}' for name, (have, want)
+                                    in counts.items() if have < want)
+                self.finish(1, f'peers not matched after {timeout} s ({missing}); is the rest of '
+                            'the graph running in this ROS_DOMAIN_ID and namespace?')
+
+        self.status_message = 'waiting for peers'
+        timer = self.create_timer(0.05, poll, clock=self._steady)
+
+    # -- run control ----------------------------------------------------------------------
+    def finish(self, code: int = 0, message: str = '') -> None:
+        """End the run: :func:`run_node` stops spinning and returns ``code``.
+
+        :param code: exit status (0: run complete).
+        :param message: logged (info for 0, error otherwise).
+        """
+        if message:
+            (self.get_logger().info if code == 0 else self.get_logger().error)(message)
+        self.status_message = message or ('done' if code == 0 else 'failed')
+        if self.exit_code is None:
+            self.exit_code = code
+            self.publish_diagnostics()
+
+
+def run_node(node_cls: type[Node], args: list[str] | None = None) -> int:
+    """Run one node until it finishes, fails or is interrupted; return the exit status.
+
+    :param node_cls: a Node subclass constructible with no arguments.
+    :param args: command-line arguments (default: sys.argv), ``--ros-args`` included.
+    :return: the node's ``exit_code`` (0 if it was stopped by SIGINT/SIGTERM), 2 for a
+        configuration error.
+    """
+    from rclpy.experimental import EventsExecutor
+
+    prog = node_cls.__name__
+    try:
+        rclpy.init(args=args)
+    except Exception as err:
+        print(f'{prog}: error: could not parse the ROS arguments: {err}', file=sys.stderr)
+        return EXIT_CONFIG
+    node = None
+    try:
+        node = node_cls()
+        executor = EventsExecutor()
+        executor.add_node(node)
+        while rclpy.ok() and getattr(node, 'exit_code', None) is None:
+            executor.spin_once(timeout_sec=0.1)
+        return int(getattr(node, 'exit_code', None) or 0)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return int(getattr(node, 'exit_code', None) or 0)
+    except ConfigError as err:
+        print(f'{prog}: error: {err}', file=sys.stderr)
+        return EXIT_CONFIG
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()

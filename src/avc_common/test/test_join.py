@@ -1,0 +1,144 @@
+"""Behaviour of the frame join: order, duplicates, gaps, wrong shapes, bounded buffering."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from avc_common.frames import Frame, PathEstimate, encode_frame
+from avc_common.join import FrameJoin
+
+N, FS = 10, 10_000.0
+
+
+def frame(k: int, c: int = 1, n: int = N, fs: float = FS, value: float = 0.0) -> Frame:
+    return Frame(first_sample=k * n, fs=fs, data=np.full((n, c), value))
+
+
+def make(**kw) -> FrameJoin:
+    return FrameJoin(frame_size=N, fs=FS, **kw).add_input('a', 1).add_input('b', 2)
+
+
+def test_in_order_join_fires_once_per_frame() -> None:
+    got = []
+    j = make(on_join=lambda k, s: got.append((k, sorted(s))))
+    for k in range(3):
+        assert j.offer('a', frame(k)) == []
+        assert len(j.offer('b', frame(k, 2))) == 1
+    assert got == [(0, ['a', 'b']), (10, ['a', 'b']), (20, ['a', 'b'])]
+    assert j.joined == 3 and j.refused_total == 0 and j.pending_count() == 0
+
+
+def test_out_of_order_arrivals_join_in_sequence() -> None:
+    j = make()
+    for k in (2, 1, 0):
+        j.offer('a', frame(k))
+    assert j.offer('b', frame(1, 2)) == []         # frame 0 is not complete yet
+    assert j.offer('b', frame(2, 2)) == []
+    done = j.offer('b', frame(0, 2))
+    assert [k for k, _ in done] == [0, 10, 20]
+
+
+def test_messages_are_decoded_and_checked() -> None:
+    j = make()
+    j.offer('a', encode_frame(np.zeros((N, 1)), 0, FS))
+    (k, s), = j.offer('b', encode_frame(np.ones((N, 2)), 0, FS))
+    assert k == 0 and s['b'].data.shape == (N, 2)
+
+
+@pytest.mark.parametrize('bad, reason', [
+    (frame(0, c=3), 'channels'),
+    (frame(0, n=N + 1), 'length'),
+    (frame(0, fs=8000.0), 'rate'),
+])
+def test_wrong_shapes_are_refused_and_counted(bad, reason) -> None:
+    seen = []
+    j = make(on_refuse=lambda name, r, msg: seen.append((name, r, msg)))
+    assert j.offer('a', bad) == []
+    assert j.refused[reason] == 1 and seen[0][:2] == ('a', reason) and seen[0][2]
+    assert reason in j.status() or f'refused/{reason}' in j.status()
+
+
+def test_non_finite_message_is_refused() -> None:
+    j = make()
+    x = np.zeros((N, 1))
+    x[2] = np.inf
+    j.offer('a', encode_frame(x, 0, FS))
+    assert j.refused['non-finite'] == 1
+
+
+def test_duplicates_before_and_after_join() -> None:
+    j = make()
+    j.offer('a', frame(0))
+    j.offer('a', frame(0))
+    assert j.refused['duplicate'] == 1
+    j.offer('b', frame(0, 2))
+    j.offer('b', frame(0, 2))
+    assert j.refused['duplicate'] == 2
+    j.offer('a', frame(1))  # the join goes on
+    assert len(j.offer('b', frame(1, 2))) == 1
+
+
+def test_stale_and_off_grid_frames() -> None:
+    j = make()
+    j.offer('a', frame(0))
+    j.offer('b', frame(0, 2))
+    j.offer('a', frame(1))
+    j.offer('b', frame(1, 2))
+    j.offer('a', Frame(first_sample=0 - 0, fs=FS, data=np.zeros((N, 1))))
+    assert j.refused['stale'] == 1
+    j.offer('a', Frame(first_sample=25, fs=FS, data=np.zeros((N, 1))))
+    assert j.refused['gap'] == 1
+
+
+def test_bounded_buffer_refuses_far_ahead_frames() -> None:
+    j = make(max_pending=3)
+    for k in range(3):
+        j.offer('a', frame(k))
+    j.offer('a', frame(3))
+    assert j.refused['gap'] == 1 and j.pending_count() == 3
+
+
+def test_resync_skips_lost_frames() -> None:
+    j = make(max_pending=2, resync=True)
+    j.offer('a', frame(0))                  # b's frame 0 is lost
+    j.offer('a', frame(5))
+    assert j.refused['gap'] == 4 and j.skipped == 4 and j.next_first_sample == 40
+    j.offer('b', frame(5, 2))
+    assert j.offer('a', frame(4)) == []     # b has no frame 4 yet
+    (k, _), = j.offer('b', frame(4, 2))[:1]
+    assert k == 40 and j.next_first_sample == 60
+
+
+def test_take_for_paced_consumers() -> None:
+    j = FrameJoin(frame_size=N, fs=FS, paced=True).add_input('drive', 1)
+    j.offer('drive', frame(0))
+    assert j.take(0) is not None
+    assert j.take(10) is None               # a miss: the join moves on
+    j.offer('drive', frame(1))              # too late
+    assert j.refused['stale'] == 1
+    j.offer('drive', frame(2))
+    assert j.take(20) is not None
+
+
+def test_optional_and_non_frame_inputs() -> None:
+    j = FrameJoin(frame_size=N, fs=FS).add_input('x', 1).add_input('s_hat', None, required=False)
+    est = PathEstimate(valid_from=0, fs=FS, taps=np.zeros((1, 1, 4)))
+    j.offer('s_hat', est)
+    (_, s), = j.offer('x', frame(0))
+    assert s['s_hat'] is est
+    (_, s), = j.offer('x', frame(1))
+    assert 's_hat' not in s
+
+
+def test_learns_frame_size_and_rate() -> None:
+    j = FrameJoin().add_input('a', 1)
+    j.offer('a', frame(0, n=7, fs=2000.0))
+    assert j.frame_size == 7 and j.next_first_sample == 7
+    j.offer('a', Frame(first_sample=7, fs=1000.0, data=np.zeros((7, 1))))
+    assert j.refused['rate'] == 1
+
+
+def test_unknown_input_is_a_programming_error() -> None:
+    with pytest.raises(KeyError, match='unknown join input'):
+        make().offer('c', frame(0))

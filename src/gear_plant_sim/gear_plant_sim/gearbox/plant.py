@@ -1,0 +1,362 @@
+"""The simulated gearbox plant (SPEC.md v1), implementing ``gear_plant_sim.plant_core.Plant``.
+
+Pure numpy/scipy. One frame of n samples = n R exact sub-steps (SPEC §7); outputs are point
+samples at the *start* of each sample interval, so y[i] does not depend on u[i] (strictly proper).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..plant_core import PlantFrame
+from .fe import FullModel, build_full_model
+from .linear import secondary_path as _secondary_path
+from .params import GearboxParams
+from .reduction import ReducedModel, reduce_model
+from .references import DelayedReference, tacho_reference
+from .statespace import accel_rows, layout_of, sensor_rows
+from .stepper import MatrixBank, Schedule, Stepper, augmented_maps
+
+
+@dataclass(eq=False)
+class Core:
+    """The built model, shared by plants with the same (params, fs, R, n_tau)."""
+
+    fm: FullModel
+    rm: ReducedModel
+    aug: list[np.ndarray]
+
+
+@functools.lru_cache(maxsize=8)
+def build_core(params: GearboxParams, fs: float, R: int, n_tau: int) -> Core:
+    """Full model → Ritz reduction → exponential maps (cached; ~0.3 s at the baseline)."""
+    fm = build_full_model(params)
+    rm = reduce_model(fm)
+    return Core(fm=fm, rm=rm, aug=augmented_maps(rm, 1.0 / (fs * R), n_tau))
+
+
+# extras produced by ``step``: name -> number of columns
+EXTRAS = {
+    'sensors': 4,
+    'accel': 4,
+    'housing_disp': 4,
+    'housing_disp_x': 4,
+    'ring_disp': 4,
+    'gear_disp': 4,
+    'actuator_disp': 2,
+    'mesh_deflection': 1,
+    'mesh_force': 1,
+    'contact': 1,
+    'contact_starts': 1,
+    'actuator_force': 2,
+    'current': 2,
+    'mesh_phase': 1,
+}
+
+
+class GearboxPlant:
+    """Gearbox plant: 2 actuators on the driven shaft, error sensors s3/s4 (SPEC §1).
+
+    :param params: model parameters (SPEC §3).
+    :param fs: sample rate [Hz].
+    :param rpm: initial motor speed [rpm].
+    :param seed: seed of the sensor-noise generator ``Generator(PCG64(seed))``.
+    :param noise_std: sensor noise σ_n [m/s²] on s1..s4 (0 = none).
+    :param reference: 'tacho' (cos/sin of h × mesh phase, I = 2 len(harmonics)) or 'accel'
+        (s1, s2 delayed by ``reference_delay`` samples, I = 2).
+    :param harmonics: mesh harmonics of the tacho reference.
+    :param from_static: initial state (see ``reset``).
+    :param R: sub-steps per sample (SPEC §7: 4).
+    :param n_tau: switch-time quantisation levels per sub-step (SPEC §7: 16).
+    :param reference_delay: delay of the 'accel' reference [samples]; None = one frame.
+    :param track_disturbance: also step a u = 0 twin, so ``PlantFrame.disturbance`` is the
+        uncontrolled error (doubles the cost of ``step``).
+    :param psi0: initial mesh phase [cycles].
+    :param sample_products: step whole samples with one cached product of the R sub-step maps
+        while no contact event occurs (same result up to rounding, ~2× faster); None = on when
+        R > 1 and R n_tau ≤ 128.
+
+    Extras of every frame (arrays of n rows): 'sensors' (4: s1..s4 as sampled, with noise),
+    'accel' (4: unfiltered housing y accelerations), 'housing_disp' (4: housing y of S1R, S1B,
+    S2R, S2B [m]), 'housing_disp_x' (4), 'ring_disp' (4: bearing inner-ring centre y), 'gear_disp'
+    (4: x1, y1, x2, y2), 'actuator_disp' (2: along n), 'mesh_deflection' (1: Λ), 'mesh_force'
+    (1: F_m [N]), 'contact' (1: 0 gap, 1 front, 2 back), 'contact_starts' (1: contact starts in
+    the sample interval, counted per sub-step), 'actuator_force' (2: F_a [N]), 'current'
+    (2: sat(u)/(k_eq d33 N) [A]), 'mesh_phase' (1: frac ψ).
+    """
+
+    num_actuators = 2
+    num_errors = 2
+
+    def __init__(
+        self,
+        params: GearboxParams | None = None,
+        fs: float = 10000.0,
+        rpm: float = 500.0,
+        seed: int = 0,
+        noise_std: float = 0.0,
+        reference: str = 'tacho',
+        harmonics: tuple[int, ...] = (1, 2, 3),
+        from_static: bool = True,
+        R: int = 4,
+        n_tau: int = 16,
+        reference_delay: int | None = None,
+        track_disturbance: bool = False,
+        psi0: float = 0.0,
+        sample_products: bool | None = None,
+    ) -> None:
+        self.params = GearboxParams() if params is None else params
+        if reference not in ('tacho', 'accel'):
+            raise ValueError(f'unknown reference {reference!r}')
+        self.fs = float(fs)
+        self.R = int(R)
+        self.n_tau = int(n_tau)
+        self.seed = seed
+        self.noise_std = float(noise_std)
+        self.reference_kind = reference
+        self.harmonics = tuple(int(h) for h in harmonics)
+        self.track_disturbance = track_disturbance
+        self.psi0 = float(psi0)
+        self._rpm0 = float(rpm)
+        self.core = build_core(self.params, self.fs, self.R, self.n_tau)
+        rm = self.core.rm
+        p = self.params
+        self._T_l = p.T_l
+        # plain floats for the per-frame work
+        self._u_max = p.u_max
+        self._inv_gain = 1.0 / p.current_gain if p.current_gain else 0.0
+        self._delta, self._k_s, self._k_d, self._c_m = p.delta, p.k_s, p.k_d, p.c_m
+        self._damp_in_gap = p.damp_in_gap
+        self._eps = p.eps
+        self.bank = MatrixBank(rm, 1.0 / (self.fs * self.R), self.n_tau, p.T_l, self.core.aug)
+        self.stepper = Stepper(self.bank, self.R, self._eps, p.delta)
+        self._lay = layout_of(rm)
+        self._Cout, self._cols = self._output_rows()
+        if sample_products is None:
+            # bounded cache: at most ~4 R (n_tau + 1) + 3 distinct sample products
+            sample_products = self.R > 1 and self.R * self.n_tau <= 128
+        self.sample_products = bool(sample_products)
+        W = self.bank.nz + self.R - 1
+        self._Cout_w = np.zeros((W, self._Cout.shape[1]))
+        self._Cout_w[: self.bank.nz] = self._Cout
+        self._delayed = DelayedReference(2, reference_delay)
+        self._buffers: dict[int, np.ndarray] = {}
+        self.reset(from_static)
+
+    # ------------------------------------------------------------------ Plant protocol
+    @property
+    def num_references(self) -> int:
+        return 2 * len(self.harmonics) if self.reference_kind == 'tacho' else 2
+
+    @property
+    def sample_index(self) -> int:
+        return self._n
+
+    @property
+    def rpm(self) -> float:
+        return self._rpm
+
+    @property
+    def mesh_frequency(self) -> float:
+        """Current mesh frequency f_m = Z rpm/60 [Hz]."""
+        return self.params.mesh_frequency(self._rpm)
+
+    @property
+    def load(self) -> float:
+        return self._T_l
+
+    def reference(self, n: int) -> np.ndarray:
+        """(n, I) reference of the next frame (tacho: exogenous phase; accel: delayed s1/s2)."""
+        if self.reference_kind == 'tacho':
+            return tacho_reference(
+                self._phase(self._n * self.R + self.R * np.arange(n)), self.harmonics
+            )
+        return self._delayed.get(n)
+
+    def step(self, u: np.ndarray) -> PlantFrame:
+        """Advance one frame under the (n, 2) commanded branch blocked forces u [N] (SPEC §3.6)."""
+        u = np.asarray(u, dtype=float)
+        if u.ndim == 1:
+            u = u.reshape(-1, 2)
+        n = u.shape[0]
+        u_max = self._u_max
+        u_sat = np.minimum(np.maximum(u, -u_max), u_max)
+        k0 = self._n * self.R - self._anchor_k
+        # phase c = c_anchor + f_m h (k − k_anchor) at the n R + 1 sub-step boundaries
+        c = self._anchor_c + self._fm_h * np.arange(k0, k0 + n * self.R + 1, dtype=np.float64)
+        sch = self.stepper.schedule(c)
+        out = self._advance('_z', u_sat, sch)
+        noise = None
+        if self.noise_std > 0.0:
+            noise = self.noise_std * self._rng.standard_normal((n, 4))
+            out['sensors'] = out['sensors'] + noise
+        dist = None
+        if self.track_disturbance:
+            d = self._advance('_zd', np.zeros_like(u_sat), sch)['sensors']
+            if noise is not None:
+                d = d + noise
+            dist = d[:, 2:4]
+        out['current'] = u_sat * self._inv_gain
+        if not self._lay.n_fa:
+            out['actuator_force'] = u_sat.copy()
+        self._n += n
+        if self.reference_kind == 'accel':
+            self._delayed.push(out['sensors'][:, 0:2])
+        return PlantFrame(error=out['sensors'][:, 2:4].copy(), disturbance=dist, extras=out)
+
+    def secondary_path(self, taps: int) -> np.ndarray:
+        """(K=2, J=2, taps) linearised S (SPEC §8): u1, u2 → s3, s4; tap 0 is exactly 0."""
+        return _secondary_path(self.core.rm, self.fs, taps, outputs=(2, 3))
+
+    # ------------------------------------------------------------------ operating commands
+    def reset(self, from_static: bool = True) -> None:
+        """Restart the run at sample 0 (SPEC §6) with the constructor's speed, load (params.T_l),
+        initial phase and noise seed.
+
+        from_static=True: the loaded static equilibrium with the mean stiffness in front
+        contact, K̄ q0 = f0 + k̄ δ g. False: all deviations zero (teeth centred in the backlash).
+        """
+        self._n = 0
+        self._rpm = self._rpm0
+        if self._T_l != self.params.T_l:
+            self.set_load(self.params.T_l)
+        self._anchor_c = self.psi0
+        self._anchor_k = 0
+        self._fm_h = self.params.mesh_frequency(self._rpm) / (self.fs * self.R)
+        self._check_speed()
+        self._rng = np.random.Generator(np.random.PCG64(self.seed))
+        self._z = self._initial_state(from_static)
+        self._zd = self._z.copy()
+        self._delayed.reset()
+
+    def set_speed(self, rpm: float) -> None:
+        """Change the motor speed from the next frame on; the mesh phase stays continuous."""
+        K = self._n * self.R
+        self._anchor_c = float(self._phase(np.array([K]))[0])
+        self._anchor_k = K
+        self._rpm = float(rpm)
+        self._fm_h = self.params.mesh_frequency(self._rpm) / (self.fs * self.R)
+        self._check_speed()
+
+    def set_load(self, T_l: float) -> None:
+        """Change the load torque from the next frame on (the equilibrium is not recomputed)."""
+        self._T_l = float(T_l)
+        self.bank.set_load(self._T_l)
+        self.stepper.clear_cache()
+
+    # ------------------------------------------------------------------ internals
+    def _check_speed(self) -> None:
+        if not 0.0 <= self._fm_h < self.params.max_phase_step:
+            raise ValueError(
+                f'rpm {self._rpm}: f_m/(fs R) = {self._fm_h:.3f} outside '
+                f'[0, {self.params.max_phase_step:.3f})'
+            )
+
+    def _phase(self, k: np.ndarray) -> np.ndarray:
+        """Accumulated mesh phase [cycles] at the sub-step indices k (float64, exact formula):
+        c = c_anchor + f_m h (k − k_anchor); the anchor moves at every speed change."""
+        return self._anchor_c + self._fm_h * (k - self._anchor_k).astype(np.float64)
+
+    def _initial_state(self, from_static: bool) -> np.ndarray:
+        rm = self.core.rm
+        p = self.params
+        lay = self._lay
+        z = np.zeros(self.bank.nz)
+        z[lay.ns + 2] = 1.0
+        if from_static:
+            Kbar = rm.K_s + p.k_mean * np.outer(rm.g, rm.g)
+            f = -self._T_l * rm.e_load + p.k_mean * p.delta * rm.g
+            eta0 = np.linalg.solve(Kbar, f)
+            z[lay.eta] = eta0
+            a0 = rm.Ka @ eta0
+            for ch in range(lay.n_ch):  # AA filter at its steady state for the input a0
+                base = lay.aa0 + ch * lay.n_aa_per_ch
+                z[base : base + lay.n_aa_per_ch : 2] = a0[ch]
+        z[-1] = rm.g @ z[lay.eta]
+        return z
+
+    def _output_rows(self) -> tuple[np.ndarray, dict[str, slice]]:
+        rm = self.core.rm
+        fm = rm.fm
+        lay = self._lay
+        nz = self.bank.nz
+        blocks: list[tuple[str, np.ndarray]] = []
+
+        def disp(dofs: np.ndarray) -> np.ndarray:
+            C = np.zeros((len(dofs), nz))
+            C[:, lay.eta] = rm.rows(dofs)
+            return C
+
+        def pad(C: np.ndarray) -> np.ndarray:
+            out = np.zeros((C.shape[0], nz))
+            out[:, : C.shape[1]] = C
+            return out
+
+        blocks.append(('sensors', pad(sensor_rows(rm))))
+        blocks.append(('accel', pad(accel_rows(rm))))
+        blocks.append(('housing_disp', disp(fm.housing_y)))
+        blocks.append(('housing_disp_x', disp(fm.housing_x)))
+        blocks.append(('ring_disp', disp(fm.ring_y)))
+        blocks.append(('gear_disp', disp(fm.gear_xy)))
+        n = np.array([np.sin(fm.p.alpha), np.cos(fm.p.alpha)])
+        act = np.zeros((2, nz))
+        for j in range(2):
+            act[j, lay.eta] = n @ rm.rows(fm.act_xy[j])
+        blocks.append(('actuator_disp', act))
+        ld = np.zeros((1, nz))
+        ld[0, lay.eta_dot] = rm.g
+        blocks.append(('_lambda_dot', ld))
+        if lay.n_fa:
+            fa = np.zeros((2, nz))
+            fa[:, lay.fa] = np.eye(2)
+            blocks.append(('actuator_force', fa))
+        cols: dict[str, slice] = {}
+        i = 0
+        for name, C in blocks:
+            cols[name] = slice(i, i + C.shape[0])
+            i += C.shape[0]
+        return np.ascontiguousarray(np.vstack([C for _, C in blocks]).T), cols
+
+    def _advance(self, attr: str, u_sat: np.ndarray, sch: Schedule) -> dict[str, np.ndarray]:
+        """Step the state ``attr`` over the frame; outputs from one padded matmul (see below)."""
+        n = len(u_sat)
+        nz = self.bank.nz
+        starts = np.empty(n, dtype=np.int64)
+        # rows padded to a multiple of 8: the output product then runs the same BLAS kernel for
+        # every row, whatever the frame length (bitwise frame-partition invariance, check D1)
+        n_pad = -(-n // 8) * 8
+        if self.sample_products:
+            hist = self._buffers.get(n)
+            if hist is None:  # rows > n stay zero; row n is cleared after use
+                hist = self._buffers[n] = np.zeros(
+                    (n_pad + 8 if n_pad == n else n_pad, nz + self.R - 1)
+                )
+                if len(self._buffers) > 16:
+                    self._buffers.pop(next(iter(self._buffers)))
+            hist[0, :nz] = getattr(self, attr)
+            self.stepper.run_samples(hist, u_sat, sch, starts)
+            z = hist[n, :nz].copy()
+            hist[n] = 0.0
+            Y = (hist[:n_pad] @ self._Cout_w)[:n]
+        else:
+            hist = np.zeros((n_pad, nz))
+            z = self.stepper.run(getattr(self, attr).copy(), u_sat, sch, hist, starts)
+            Y = (hist @ self._Cout)[:n]
+        setattr(self, attr, z)
+        out = {name: Y[:, sl] for name, sl in self._cols.items()}
+        lam = hist[:n, nz - 1 : nz].copy()
+        lam_dot = out.pop('_lambda_dot')
+        d = self._delta
+        G = lam - np.minimum(np.maximum(lam, -d), d)  # dead zone G(Λ), SPEC §3.5 Eq. 2
+        sgn = np.sign(G)  # +1 front, 0 gap, −1 back
+        k = np.where(sch.dbl, self._k_d, self._k_s)[:, None]
+        damp = lam_dot if self._damp_in_gap else lam_dot * np.abs(sgn)
+        out['mesh_deflection'] = lam
+        out['mesh_force'] = k * G + self._c_m * damp  # SPEC §3.5 Eq. 3
+        out['contact'] = sgn % 3.0  # 0 gap, 1 front, 2 back
+        out['contact_starts'] = starts.astype(float)[:, None]
+        out['mesh_phase'] = sch.frac[:, None]
+        return out

@@ -1,0 +1,238 @@
+"""The plant node: a plant core (gearbox or FIR benchmark) on the AVC topic contract.
+
+Publishes ``plant/reference`` (I channels), ``plant/error`` (K channels), ``plant/disturbance``
+(K channels, where the core knows d), ``/clock`` and ``monitor/*``; subscribes ``actuator/drive``
+(J channels), joined by first_sample with :class:`avc_common.join.FrameJoin`.
+
+Lock-step (``mode: lockstep``): once its peers are matched (at least ``reference_subscribers``,
+``error_subscribers`` and ``drive_publishers``; bounded by ``match_timeout_s``), it publishes
+/clock = 0 and reference[0]; when drive[k] arrives it steps the core, publishes error[k]
+(+ disturbance[k]), /clock = end of frame k and reference[k + 1]. After ``duration_s`` it exits
+with status 0.
+
+Free-running (``mode: free``): a wall-clock timer per frame (N / fs). At each tick the drive of
+the frame is taken if it arrived; otherwise the miss is counted (``/diagnostics``,
+``monitor/missed_frames``) and the last drive is held or zero is applied (``miss_policy``).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import yaml
+from rclpy.duration import Duration
+from rosgraph_msgs.msg import Clock
+
+from avc_common.config import ConfigError, param
+from avc_common.frames import encode_frame, stamp
+from avc_common.node_base import AvcNode, run_node
+from avc_common.qos import LOCKSTEP
+from avc_interfaces.msg import SignalFrame
+from gear_plant_sim.factory import PLANTS, make_plant
+
+#: Node parameters that are also FirBenchmarkConfig fields (passed to the core).
+FIR_OPTIONS = ('tone_hz', 'amplitude', 'ref_noise_std', 'meas_noise_std')
+
+
+@dataclass
+class PlantNodeConfig:
+    """Parameters of the plant node."""
+
+    plant: str = param('fir-benchmark', 'plant core', choices=PLANTS, read_only=True)
+    mode: str = param('lockstep', 'pacing: lockstep (wait for each drive frame, publish /clock) '
+                      'or free (wall-clock timer, late drive frames are missed)',
+                      choices=('lockstep', 'free'), read_only=True)
+    frame_size: int = param(100, 'samples per frame N', lo=1, hi=1000, read_only=True)
+    fs: float = param(10_000.0, 'sample rate [Hz]', lo=1.0, hi=1e6, read_only=True)
+    duration_s: float = param(0.0, 'run length [s] (simulated time); 0 runs until stopped',
+                              lo=0.0, hi=1e7, read_only=True)
+    seed: int = param(0, 'seed of every random stream of the plant', lo=0, hi=2**32 - 1,
+                      read_only=True)
+    tone_hz: float = param(500.0, 'fir-benchmark: reference tone f [Hz]', lo=0.0, hi=5e5)
+    amplitude: float = param(1.0, 'fir-benchmark: reference amplitude A', lo=0.0, hi=1e6)
+    ref_noise_std: float = param(0.0, 'fir-benchmark: std of broadband noise on the reference',
+                                 lo=0.0, hi=1e6)
+    meas_noise_std: float = param(0.0, 'fir-benchmark: std of measurement noise on e [m/s^2]',
+                                  lo=0.0, hi=1e6)
+    plant_options: str = param('', 'further options of the plant core, a YAML mapping, e.g. '
+                               '"{change_at: 50000}"', read_only=True)
+    miss_policy: str = param('hold', 'free mode: drive applied when a frame is late',
+                             choices=('hold', 'zero'))
+    match_timeout_s: float = param(30.0, 'wall time to wait for the peers before failing [s]',
+                                   lo=0.1, hi=3600.0, read_only=True)
+    stall_timeout_s: float = param(30.0, 'lock-step: wall time without a drive frame after which '
+                                   'the run fails with the join status (0: wait forever) [s]',
+                                   lo=0.0, hi=3600.0, read_only=True)
+    reference_subscribers: int = param(1, 'subscribers of plant/reference to wait for', lo=0,
+                                       hi=100, read_only=True)
+    error_subscribers: int = param(1, 'subscribers of plant/error to wait for', lo=0, hi=100,
+                                   read_only=True)
+    drive_publishers: int = param(1, 'publishers of actuator/drive to wait for', lo=0, hi=100,
+                                  read_only=True)
+    frame_id: str = param('plant', 'header.frame_id of the published frames', read_only=True)
+    monitor_decimation: int = param(10, 'frames per monitor/* sample', lo=1, hi=1_000_000)
+
+
+class PowerWindow:
+    """Running sums of e^2 and d^2 over a monitor window (error power, attenuation)."""
+
+    def __init__(self) -> None:
+        self.e2 = self.d2 = 0.0
+        self.n = 0
+
+    def add(self, e: np.ndarray, d: np.ndarray | None) -> None:
+        """Accumulate one frame."""
+        self.e2 += float(np.sum(e * e))
+        self.d2 += float(np.sum(d * d)) if d is not None else math.nan
+        self.n += e.size
+
+    def pop(self) -> dict[str, float]:
+        """The window's error power [dB] and attenuation [dB]; restart the window."""
+        out = {'error_power_db': 10.0 * math.log10(max(self.e2 / max(self.n, 1), 1e-300))}
+        if math.isfinite(self.d2) and self.e2 > 0:
+            out['attenuation_db'] = 10.0 * math.log10(max(self.d2, 1e-300) / self.e2)
+        self.e2 = self.d2 = 0.0
+        self.n = 0
+        return out
+
+
+class PlantNode(AvcNode):
+    """A plant core behind the plant/* and actuator/drive topics; see the module docstring."""
+
+    def __init__(self) -> None:
+        super().__init__('plant')
+        self.cfg = cfg = self.declare_config(PlantNodeConfig, on_change=self._on_change)
+        self.monitor_decimation = cfg.monitor_decimation
+        self.plant = make_plant(cfg.plant, **self._plant_options(cfg))
+        self.n = cfg.frame_size
+        self.fs = float(self.plant.fs)
+        self.num_frames = round(cfg.duration_s * self.fs / self.n) if cfg.duration_s else 0
+        self.frame = 0
+        self._u_last = np.zeros((self.n, self.plant.num_actuators))
+        self._power = PowerWindow()
+        self.pub_ref = self.create_publisher(SignalFrame, 'plant/reference', LOCKSTEP)
+        self.pub_err = self.create_publisher(SignalFrame, 'plant/error', LOCKSTEP)
+        self.pub_dist = self.create_publisher(SignalFrame, 'plant/disturbance', LOCKSTEP)
+        self.pub_clock = self.create_publisher(Clock, '/clock', 10)
+        self.join = self.make_join('drive', frame_size=self.n, fs=self.fs,
+                                   paced=cfg.mode == 'free')
+        self.join.add_input('drive', self.plant.num_actuators)
+        self.sub_drive = self.create_subscription(SignalFrame, 'actuator/drive', self._on_drive,
+                                                  LOCKSTEP)
+        self._names = {key: [f'{key[0]}{c}' for c in range(count)] for key, count in (
+            ('x', self.plant.num_references), ('e', self.plant.num_errors))}
+        self._frame_timer = None
+        self.wait_for_peers({
+            'plant/reference subscribers': (self.pub_ref.get_subscription_count,
+                                            cfg.reference_subscribers),
+            'plant/error subscribers': (self.pub_err.get_subscription_count,
+                                        cfg.error_subscribers),
+            'actuator/drive publishers': (self.sub_drive.get_publisher_count,
+                                          cfg.drive_publishers)}, cfg.match_timeout_s, self._start)
+        self.get_logger().info(
+            f'{cfg.plant} plant, {cfg.mode}, N = {self.n}, fs = {self.fs} Hz, I/J/K = '
+            f'{self.plant.num_references}/{self.plant.num_actuators}/{self.plant.num_errors}, '
+            + (f'{self.num_frames} frames' if self.num_frames else 'until stopped'))
+
+    # -- set-up ---------------------------------------------------------------------------
+    @staticmethod
+    def _plant_options(cfg: PlantNodeConfig) -> dict[str, Any]:
+        try:
+            extra = yaml.safe_load(cfg.plant_options) if cfg.plant_options.strip() else {}
+        except yaml.YAMLError as err:
+            raise ConfigError(f"parameter 'plant_options' is not valid YAML: {err}") from None
+        if not isinstance(extra, dict):
+            raise ConfigError(f"parameter 'plant_options' must be a YAML mapping, got {extra!r}")
+        opts: dict[str, Any] = {'fs': cfg.fs, 'seed': cfg.seed}
+        if cfg.plant == 'fir-benchmark':
+            opts.update({name: getattr(cfg, name) for name in FIR_OPTIONS})
+        opts.update(extra)
+        return opts
+
+    def _on_change(self, name: str, value: Any) -> None:
+        core_cfg = getattr(self.plant, 'config', None)
+        if name in FIR_OPTIONS and core_cfg is not None and hasattr(core_cfg, name):
+            setattr(core_cfg, name, value)
+        elif name == 'monitor_decimation':
+            self.monitor_decimation = value
+
+    def _start(self) -> None:
+        self._t_start = self._steady.now()
+        if self.cfg.mode == 'lockstep' and self.cfg.stall_timeout_s > 0:
+            self._last_progress = (self.frame, self._t_start)
+            self._stall_timer = self.create_timer(1.0, self._check_stall, clock=self._steady)
+        self.monitor({'missed_frames': 0})
+        self.pub_clock.publish(Clock(clock=stamp(0, self.fs)))
+        self._publish_reference()
+        if self.cfg.mode == 'free':
+            self._frame_timer = self.create_timer(self.n / self.fs, self._on_tick,
+                                                  clock=self._steady)
+
+    def _check_stall(self) -> None:
+        frame, since = self._last_progress
+        now = self._steady.now()
+        if frame != self.frame:
+            self._last_progress = (self.frame, now)
+        elif (now - since).nanoseconds * 1e-9 > self.cfg.stall_timeout_s:
+            self._stall_timer.cancel()
+            self.finish(1, f'stalled: no actuator/drive frame {self.frame} (first_sample '
+                        f'{self.frame * self.n}) for {self.cfg.stall_timeout_s} s; drive join: '
+                        f'{self.join.status()}; last refusal: {self.join.last_refusal or "none"}')
+
+    # -- frames ---------------------------------------------------------------------------
+    def _on_drive(self, msg: SignalFrame) -> None:
+        for _, frames in self.join.offer('drive', msg):
+            self._step(frames['drive'].data)
+
+    def _on_tick(self) -> None:
+        frames = self.join.take(self.frame * self.n)
+        if frames is not None:
+            self._step(frames['drive'].data)
+            return
+        self.counters['missed_frames'] += 1
+        self._step(self._u_last if self.cfg.miss_policy == 'hold' else self._u_last * 0.0)
+
+    def _publish_reference(self) -> None:
+        x = self.plant.reference(self.n)
+        self.pub_ref.publish(encode_frame(x, self.frame * self.n, self.fs, self._names['x'],
+                                          self.cfg.frame_id))
+
+    def _step(self, u: np.ndarray) -> None:
+        k0 = self.frame * self.n
+        out = self.plant.step(u)
+        self._u_last = u
+        fid = self.cfg.frame_id
+        self.pub_err.publish(encode_frame(out.error, k0, self.fs, self._names['e'], fid))
+        if out.disturbance is not None:
+            self.pub_dist.publish(encode_frame(out.disturbance, k0, self.fs, (), fid))
+        self.frame += 1
+        self.counters['frames'] += 1
+        self.pub_clock.publish(Clock(clock=stamp(self.frame * self.n, self.fs)))
+        self._power.add(out.error, out.disturbance)
+        if self.frame % self.monitor_decimation == 0:
+            self.monitor({**self._power.pop(), 'missed_frames': self.counters['missed_frames']})
+        if self.num_frames and self.frame >= self.num_frames:
+            self._complete()
+        else:
+            self._publish_reference()
+
+    def _complete(self) -> None:
+        if self._frame_timer is not None:
+            self._frame_timer.cancel()
+        for pub in (self.pub_err, self.pub_dist, self.pub_clock):
+            pub.wait_for_all_acked(Duration(seconds=2.0))
+        wall = (self._steady.now() - self._t_start).nanoseconds * 1e-9
+        self.finish(0, f'run complete: {self.frame} frames of {self.n} samples '
+                    f'({self.frame * self.n / self.fs} s), '
+                    f'{self.counters["missed_frames"]} missed; {wall:.3f} s wall from the first '
+                    f'reference, {self.frame / max(wall, 1e-9):.0f} frames/s, real-time factor '
+                    f'{self.frame * self.n / self.fs / max(wall, 1e-9):.2f}')
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point ``plant_node``."""
+    sys.exit(run_node(PlantNode, args))

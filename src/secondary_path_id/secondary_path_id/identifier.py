@@ -1,0 +1,182 @@
+"""Online secondary-path identification with an injected probe (pure numpy, no rclpy).
+
+The identifier owns S_hat (K sensors x J actuators x L_s taps) and the probe v' it injects
+through the actuators. Per sample n (paper Eqs. 15, 17, 19; Fig. 13)::
+
+    e_w(n)  = e(n) - sum_j sum_l S_hat[k, j, l] v'_j(n - l)       e with the probe removed, Eq. 17
+    e_s(n)  = e_w(n) - q(n)            (q = Q * x from the controller; e_s = e_w without Q)
+    S_hat[k,j,l] <- S_hat[k,j,l] + mu_s e_s,k(n) v'_j(n - l)        LMS, Eq. 15 with e' -> e_s
+    v'_j(n+1) = v_j(n+1) * g(n),  g(n) = mean_k e_w,k(n)^2 / e_ref^2  energy-weighted, Eq. 19
+
+v is zero-mean white Gaussian of variance sigma^2 (the paper's "variance sigma"), drawn from a
+seeded PCG64 stream per frame in (sample, actuator) order. e_w(n) depends on v'(n), so the gain
+uses e_w one sample late (Eq. 19 read causally); in frames of N samples the gain of frame k+1 is
+the mean energy of e_w over frame k (at N = 1: exactly Eq. 19 one sample late).
+
+Probe kinds: 'energy' (Eq. 19, the paper's), 'constant' (Eriksson: v' = v), 'off'. During an
+offline pre-identification (the first ``preid_samples``) the probe is constant whatever the kind.
+
+Block form: S_hat is frozen within a frame and its update is the sum of the per-sample terms.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from avc_common.config import param, validate
+from avc_common.fir import TapDelayLine
+
+PROBES = ('energy', 'constant', 'off')
+
+
+@dataclass
+class IdentifierConfig:
+    """Parameters of the online secondary-path identification."""
+
+    taps: int = param(32, 'length L_s of each secondary-path estimate [taps]', lo=1, hi=4096,
+                      read_only=True)
+    mu_s: float = param(0.5, 'step size mu_s of S_hat (Eq. 15), per unit probe variance: the '
+                        'applied step is mu_s / (L_s sigma^2)', lo=0.0, hi=100.0)
+    probe: str = param('energy', "probe v': 'energy' (Eq. 19), 'constant' (Eriksson) or 'off'",
+                       choices=PROBES, read_only=True)
+    probe_variance: float = param(0.001, 'variance sigma^2 of the white probe v [actuator unit^2]',
+                                  lo=0.0, hi=1e6)
+    energy_ref: float = param(1.0, 'error level e_ref of the Eq. 19 gain g = e_w^2 / e_ref^2 '
+                              '[sensor unit]', lo=1e-12, hi=1e12)
+    gain_min: float = param(0.0, 'floor of the Eq. 19 gain g (0: the paper)', lo=0.0, hi=1e6)
+    gain_max: float = param(1.0, 'ceiling of the Eq. 19 gain g (inf: the paper); bounds the probe '
+                            'power so that a large error cannot feed back through it',
+                            lo=0.0, hi=float('inf'))
+    use_q: bool = param(True, 'subtract q = Q * x from e_w before the S_hat update (Fig. 13)')
+    leak_s: float = param(0.0, 'leakage of S_hat', lo=0.0, hi=1.0)
+    decentralized: bool = param(False, 'identify only the paths k = j (needs J = K) and weight '
+                                'probe j by the energy of e_w,j alone', read_only=True)
+    preid_samples: int = param(0, 'samples of offline pre-identification (constant probe, no '
+                               'control) before control starts', lo=0, hi=10**9, read_only=True)
+    seed: int = param(0, 'seed of the probe stream (PCG64)', lo=0, hi=2**63 - 1, read_only=True)
+
+
+@dataclass(frozen=True)
+class IdentifierOutput:
+    """The identifier's outputs for one frame: e_w (N, K) and e_s (N, K)."""
+
+    e_w: np.ndarray
+    e_s: np.ndarray
+
+
+class OnlineIdentifier:
+    """LMS identification of S_hat from the probe it injects; see the module docstring."""
+
+    def __init__(self, config: IdentifierConfig, num_actuators: int, num_errors: int,
+                 s_hat0: np.ndarray | None = None,
+                 probe_source: np.ndarray | None = None) -> None:
+        """Build an identifier with S_hat = s_hat0 (default zero) and no probe history.
+
+        :param config: parameters (validated here).
+        :param num_actuators: J.
+        :param num_errors: K.
+        :param s_hat0: optional (K, J, L_s) initial estimate (e.g. from offline identification).
+        :param probe_source: optional injected (T, J) unit-variance probe source, used instead
+            of the seeded stream (for comparisons with an independent implementation).
+        """
+        self.config = validate(config)
+        self.j, self.k = num_actuators, num_errors
+        if config.decentralized and self.j != self.k:
+            raise ValueError(f'decentralized identification needs J = K, got J={self.j}, K={self.k}')
+        self._mask = (np.repeat(np.eye(self.k, self.j), config.taps, axis=1)
+                      if config.decentralized else None)  # (K, J L_s)
+        self._source = None if probe_source is None else np.asarray(probe_source, dtype=float)
+        if self._source is not None and (self._source.ndim != 2 or self._source.shape[1] != self.j):
+            raise ValueError(f'probe_source must have shape (T, {self.j})')
+        self.s_hat = np.zeros((self.k, self.j, config.taps))  # (K, J, L_s)
+        if s_hat0 is not None:
+            s_hat0 = np.asarray(s_hat0, dtype=float)
+            if s_hat0.shape != self.s_hat.shape:
+                raise ValueError(f's_hat0 must have shape {self.s_hat.shape}, got {s_hat0.shape}')
+            self.s_hat[...] = s_hat0
+        self._rng = np.random.Generator(np.random.PCG64(config.seed))
+        self._v_line = TapDelayLine(self.j, config.taps)
+        self._s2 = self.s_hat.reshape(self.k, -1)  # (K, J L_s) view, the regressor layout
+        # Eq. 19 gain for the next frame (per actuator if decentralised): e_w(-1) = 0 -> v'(0) = 0.
+        self.gain: float | np.ndarray = 0.0
+        self.samples = 0  # samples identified so far
+        self._pending: np.ndarray | None = None
+
+    @property
+    def sigma(self) -> float:
+        """Standard deviation of the unit probe v."""
+        return float(np.sqrt(self.config.probe_variance))
+
+    def probe(self, n: int) -> np.ndarray:
+        """Draw the (n, J) probe v' of the next frame (once per frame, before :meth:`update`)."""
+        if self._pending is not None:
+            return self._pending
+        cfg = self.config
+        start = self.samples
+        if cfg.probe == 'off' and start >= cfg.preid_samples:
+            v = np.zeros((n, self.j))
+        else:
+            v = self.sigma * self._unit_probe(n)
+            if cfg.probe == 'energy' and start + n > cfg.preid_samples:
+                # Eq. 19 from the start of control on; constant during pre-identification.
+                first = max(0, cfg.preid_samples - start)
+                v[first:] *= self.gain
+        self._pending = v
+        return v
+
+    def update(self, e: np.ndarray, v: np.ndarray, q: np.ndarray | None = None) -> IdentifierOutput:
+        """Identify from one frame: the error e (N, K), the probe v (N, J) that was applied,
+        and q = Q * x (N, K) from the controller (ignored when ``use_q`` is off).
+        """
+        cfg = self.config
+        n = len(e)
+        v2 = self._v_line.push(v).reshape(n, -1)  # (N, J L_s): v'_j(n - l)
+        e_w = e - v2 @ self._s2.T
+        e_s = e_w - q if (cfg.use_q and q is not None) else e_w
+        if cfg.probe != 'off' or self.samples < cfg.preid_samples:
+            grad = e_s.T @ v2  # (K, J L_s): sum_n e_s,k(n) v'_j(n - l)
+            if self._mask is not None:
+                grad *= self._mask
+            if cfg.leak_s:
+                self._s2 *= (1.0 - cfg.leak_s) ** n
+            self._s2 += self.step_size * grad
+        if cfg.decentralized:
+            gain = np.einsum('nk,nk->k', e_w, e_w) / (n * cfg.energy_ref ** 2)
+            self.gain = np.clip(gain, cfg.gain_min, cfg.gain_max)
+        else:
+            gain = float(np.vdot(e_w, e_w)) / (e_w.size * cfg.energy_ref ** 2)
+            self.gain = min(max(gain, cfg.gain_min), cfg.gain_max)
+        self.samples += n
+        self._pending = None
+        return IdentifierOutput(e_w=e_w, e_s=e_s)
+
+    def _unit_probe(self, n: int) -> np.ndarray:
+        if self._source is None:
+            return self._rng.standard_normal((n, self.j))
+        start = self.samples
+        if start + n > len(self._source):
+            raise ValueError(f'probe_source has {len(self._source)} samples; the run needs '
+                             f'{start + n}')
+        return self._source[start:start + n]
+
+    @property
+    def step_size(self) -> float:
+        """The applied LMS step mu_s / (L_s sigma^2) (0 when the probe variance is 0)."""
+        cfg = self.config
+        var = cfg.probe_variance
+        return 0.0 if var == 0 else cfg.mu_s / (cfg.taps * var)
+
+
+def delta_s_db(s_true: np.ndarray, s_hat: np.ndarray) -> float:
+    """Identification error Delta S = 10 log10(||S - S_hat||^2 / ||S||^2) [dB].
+
+    The shorter of the two is zero-padded to the longer length.
+    """
+    taps = max(s_true.shape[-1], s_hat.shape[-1])
+    a = np.zeros(s_true.shape[:-1] + (taps,))
+    b = np.zeros(s_hat.shape[:-1] + (taps,))
+    a[..., :s_true.shape[-1]] = s_true
+    b[..., :s_hat.shape[-1]] = s_hat
+    return float(10.0 * np.log10(np.sum((a - b) ** 2) / np.sum(a * a)))

@@ -1,0 +1,111 @@
+"""The identifier node: online S-hat identification and the probe (OnlineIdentifier) on the graph.
+
+Lock-step (DESIGN.md §4): once the driver and the controller are matched it publishes the initial
+``spid/estimate`` (valid_from = 0, transient local) and ``spid/probe`` [0]. For each frame k,
+when ``plant/error`` [k] and ``anc/control`` [k] (for q) are both there, it updates S-hat with the
+probe it sent for frame k, then publishes ``spid/error_w`` [k] (2K channels: e_w then e_s), the
+estimate in force from frame k+1 (valid_from = (k+1) N) and ``spid/probe`` [k+1].
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from avc_common.config import param
+from avc_common.frames import encode_frame, encode_secondary_path
+from avc_common.node_base import AvcNode, run_node
+from avc_common.qos import ESTIMATE, LOCKSTEP
+from avc_interfaces.msg import SecondaryPath, SignalFrame
+from secondary_path_id.identifier import IdentifierConfig, OnlineIdentifier
+
+
+@dataclass
+class IdentifierNodeConfig:
+    """Graph-level parameters of the identifier node."""
+
+    frame_size: int = param(100, 'samples per frame N', lo=1, hi=1000, read_only=True)
+    fs: float = param(10_000.0, 'sample rate [Hz]', lo=1.0, hi=1e6, read_only=True)
+    num_actuators: int = param(1, 'actuators J', lo=1, hi=64, read_only=True)
+    num_errors: int = param(1, 'error sensors K', lo=1, hi=64, read_only=True)
+    probe_subscribers: int = param(1, 'subscribers of spid/probe to wait for (the driver)', lo=0,
+                                   hi=100, read_only=True)
+    error_w_subscribers: int = param(1, 'subscribers of spid/error_w to wait for', lo=0, hi=100,
+                                     read_only=True)
+    match_timeout_s: float = param(30.0, 'wall time to wait for the peers before failing [s]',
+                                   lo=0.1, hi=3600.0, read_only=True)
+    monitor_decimation: int = param(10, 'frames per monitor/* sample', lo=1, hi=1_000_000)
+
+
+class IdentifierNode(AvcNode):
+    """OnlineIdentifier between plant/error, anc/control and spid/*."""
+
+    def __init__(self) -> None:
+        super().__init__('identifier')
+        self.cfg = cfg = self.declare_config(IdentifierNodeConfig, on_change=self._on_change)
+        self.monitor_decimation = cfg.monitor_decimation
+        self.core = OnlineIdentifier(self.declare_config(IdentifierConfig), cfg.num_actuators,
+                                     cfg.num_errors)
+        self.n, self.fs = cfg.frame_size, cfg.fs
+        j, k = cfg.num_actuators, cfg.num_errors
+        self._names = {'probe': [f'v{i}' for i in range(j)],
+                       'error_w': [f'e_w{i}' for i in range(k)] + [f'e_s{i}' for i in range(k)]}
+        self._probes: dict[int, np.ndarray] = {}
+        self.join = self.make_join('update', frame_size=self.n, fs=self.fs)
+        self.join.add_input('error', k).add_input('control', j + k)
+        self.pub_probe = self.create_publisher(SignalFrame, 'spid/probe', LOCKSTEP)
+        self.pub_error_w = self.create_publisher(SignalFrame, 'spid/error_w', LOCKSTEP)
+        self.pub_estimate = self.create_publisher(SecondaryPath, 'spid/estimate', ESTIMATE)
+        self.create_subscription(SignalFrame, 'plant/error', self._on_error, LOCKSTEP)
+        self.create_subscription(SignalFrame, 'anc/control', self._on_control, LOCKSTEP)
+        self.wait_for_peers({
+            'spid/probe subscribers': (self.pub_probe.get_subscription_count,
+                                       cfg.probe_subscribers),
+            'spid/error_w subscribers': (self.pub_error_w.get_subscription_count,
+                                         cfg.error_w_subscribers)}, cfg.match_timeout_s,
+            self._start)
+
+    def _on_change(self, name: str, value: Any) -> None:
+        if name == 'monitor_decimation':
+            self.monitor_decimation = value
+
+    def _start(self) -> None:
+        self.pub_estimate.publish(encode_secondary_path(self.core.s_hat, 0, self.fs))
+        self._publish_probe(0)
+
+    def _publish_probe(self, k0: int) -> None:
+        v = self.core.probe(self.n)
+        self._probes[k0] = v
+        self.pub_probe.publish(encode_frame(v, k0, self.fs, self._names['probe']))
+
+    def _on_error(self, msg: SignalFrame) -> None:
+        self._update(self.join.offer('error', msg))
+
+    def _on_control(self, msg: SignalFrame) -> None:
+        self._update(self.join.offer('control', msg))
+
+    def _update(self, done: list[tuple[int, dict[str, Any]]]) -> None:
+        j = self.cfg.num_actuators
+        for k0, frames in done:
+            v = self._probes.pop(k0, None)
+            if v is None:  # cannot happen in lock-step: the probe of k0 was sent by this node
+                self.finish(1, f'no probe was sent for frame {k0}')
+                return
+            out = self.core.update(frames['error'].data, v, frames['control'].data[:, j:])
+            self.pub_error_w.publish(encode_frame(np.hstack((out.e_w, out.e_s)), k0, self.fs,
+                                                  self._names['error_w']))
+            nxt = k0 + self.n
+            self.pub_estimate.publish(encode_secondary_path(self.core.s_hat, nxt, self.fs))
+            self._publish_probe(nxt)
+            self.counters['frames'] += 1
+            gain = float(np.mean(self.core.gain))
+            self.monitor({'probe_gain': gain, 's_hat_norm': float(np.linalg.norm(self.core.s_hat))},
+                         self.counters['frames'])
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point ``identifier_node``."""
+    sys.exit(run_node(IdentifierNode, args))

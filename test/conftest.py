@@ -1,0 +1,279 @@
+"""Isolation and clean-up of the whole-graph tests (processes started from their executables).
+
+Every test gets (autouse):
+
+* its own ROS_DOMAIN_ID (0-101), derived from the pid and claimed with a lock file in
+  ``/tmp/avc-domain-locks`` so that parallel runs of this harness do not share one;
+* ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a ROS_LOG_DIR under its tmp_path;
+* a timeout (120 s unless the test sets ``@pytest.mark.timeout``);
+* a final check that no child process of the test process remains and that no Fast DDS
+  shared-memory file (``/dev/shm/fastrtps_*``, ``sem.fastrtps_*``) created during the test is left
+  unused (both are cleaned up, then the test fails).
+
+Fixtures: ``ros`` (an rclpy context in the test process, with test nodes and ``spin_until``) and
+``procs`` (start processes with per-process log files; stopped with SIGINT, SIGTERM, SIGKILL).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import itertools
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+LOCK_DIR = Path('/tmp/avc-domain-locks')
+SHM = Path('/dev/shm')
+DEFAULT_TIMEOUT_S = 120
+_counter = itertools.count()
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Bound every test in time (pytest-timeout) unless it sets its own timeout."""
+    for item in items:
+        if item.get_closest_marker('timeout') is None:
+            item.add_marker(pytest.mark.timeout(DEFAULT_TIMEOUT_S))
+
+
+# -- domain ids --------------------------------------------------------------------------------
+def claim_domain_id() -> tuple[int, int]:
+    """Claim a free domain id (lock file); return (domain id, lock fd)."""
+    LOCK_DIR.mkdir(exist_ok=True)
+    start = (os.getpid() * 7 + next(_counter)) % 102
+    for i in range(102):
+        domain = (start + i) % 102
+        fd = os.open(LOCK_DIR / f'{domain}.lock', os.O_CREAT | os.O_RDWR, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return domain, fd
+        except OSError:
+            os.close(fd)
+    raise RuntimeError('no free ROS domain id in 0..101')
+
+
+# -- leftovers ---------------------------------------------------------------------------------
+def child_pids(root: int | None = None) -> list[int]:
+    """All live descendants of ``root`` (default: this process), from /proc."""
+    root = os.getpid() if root is None else root
+    parents: dict[int, list[int]] = {}
+    for status in Path('/proc').glob('[0-9]*/stat'):
+        try:
+            fields = status.read_text().rsplit(')', 1)[1].split()
+        except OSError:
+            continue
+        if fields[0] == 'Z':
+            continue
+        parents.setdefault(int(fields[1]), []).append(int(status.parent.name))
+    out, todo = [], [root]
+    while todo:
+        for pid in parents.get(todo.pop(), []):
+            out.append(pid)
+            todo.append(pid)
+    return out
+
+
+def shm_files() -> set[str]:
+    """Names of the Fast DDS shared-memory files in /dev/shm."""
+    return {p.name for p in SHM.glob('*fastrtps*')} if SHM.is_dir() else set()
+
+
+def shm_in_use() -> set[str]:
+    """Fast DDS files mapped or opened by any live process."""
+    used = set()
+    for proc in Path('/proc').glob('[0-9]*'):
+        try:
+            used.update(line.rsplit('/', 1)[-1].strip() for line in
+                        (proc / 'maps').read_text().splitlines() if '/dev/shm/' in line)
+            for fd in (proc / 'fd').iterdir():
+                target = os.readlink(fd)
+                if target.startswith('/dev/shm/'):
+                    used.add(target.rsplit('/', 1)[-1])
+        except OSError:
+            continue
+    return used
+
+
+def stale_shm(before: set[str]) -> set[str]:
+    """Fast DDS files created since ``before`` that no live process uses."""
+    new = shm_files() - before
+    if not new:
+        return set()
+    used = shm_in_use()
+
+    def base(name: str) -> str:
+        return name.removeprefix('sem.').removesuffix('_mutex').removesuffix('_el')
+
+    used_bases = {base(n) for n in used}
+    return {n for n in new if base(n) not in used_bases}
+
+
+def fastdds_shm_clean() -> None:
+    """Run ``fastdds shm clean`` from the venv (removes unused segments and ports)."""
+    tool = Path(sys.prefix) / 'bin' / 'fastdds'
+    if tool.exists():
+        subprocess.run([str(tool), 'shm', 'clean'], capture_output=True, timeout=30, check=False)
+
+
+def kill_tree(pids: list[int]) -> None:
+    """SIGKILL the given processes (children of this test)."""
+    for pid in pids:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+
+
+@pytest.fixture(autouse=True)
+def ros_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[dict[str, str]]:
+    """Per-test ROS environment (domain, localhost, log dir) and the leftover checks."""
+    domain, fd = claim_domain_id()
+    env = {'ROS_DOMAIN_ID': str(domain), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+           'ROS_LOG_DIR': str(tmp_path / 'ros_log'), 'PYTHONUNBUFFERED': '1',
+           'RCUTILS_COLORIZED_OUTPUT': '0'}
+    for k, v in env.items():
+        monkeypatch.setenv(k, v)
+    before = shm_files()
+    try:
+        yield env
+        problems = []
+        deadline = time.monotonic() + 5.0
+        while child_pids() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        left = child_pids()
+        if left:
+            kill_tree(left)
+            problems.append(f'child processes left behind: {left}')
+        stale = stale_shm(before)
+        if stale:
+            problems.append(f'Fast DDS shared-memory files left behind: {sorted(stale)}')
+            fastdds_shm_clean()
+        assert not problems, '; '.join(problems)
+    finally:
+        kill_tree(child_pids())
+        os.close(fd)
+
+
+# -- rclpy in the test process ----------------------------------------------------------------
+class Ros:
+    """rclpy in the test process: test nodes on the default context and an EventsExecutor.
+
+    The default context (initialised per test, after the per-test environment is set) is used
+    on purpose: an EventsExecutor on a non-default ``rclpy.Context`` delivered no message at all
+    in some runs here (SingleThreadedExecutor on the same context did); the nodes themselves run
+    the EventsExecutor on the default context (avc_common.node_base.run_node).
+    """
+
+    def __init__(self) -> None:
+        import rclpy
+        from rclpy.experimental import EventsExecutor
+        self.rclpy = rclpy
+        rclpy.init()
+        self.executor = EventsExecutor()
+        self.nodes: list = []
+
+    def node(self, name: str, **kwargs):
+        """Create a test node (spun by :meth:`spin_until`).
+
+        The node joins the executor at the next :meth:`spin_until`, after its subscriptions
+        were made.
+        """
+        from rclpy.node import Node
+        node = Node(name, **kwargs)
+        self.nodes.append(node)
+        return node
+
+    def spin_until(self, done: Callable[[], bool], timeout: float, what: str = '') -> float:
+        """Spin until ``done()`` is true; return the wall time it took [s].
+
+        :raises AssertionError: after ``timeout`` seconds, naming ``what``.
+        """
+        for node in self.nodes:
+            if node not in self.executor.get_nodes():
+                self.executor.add_node(node)
+        t0 = time.monotonic()
+        while not done():
+            if time.monotonic() - t0 > timeout:
+                raise AssertionError(f'timed out after {timeout} s waiting for {what or done}')
+            self.executor.spin_once(timeout_sec=0.05)
+        return time.monotonic() - t0
+
+    def close(self) -> None:
+        """Destroy the nodes and shut rclpy down."""
+        for node in self.nodes:
+            if node in self.executor.get_nodes():
+                self.executor.remove_node(node)
+            node.destroy_node()
+        self.executor.shutdown()
+        self.rclpy.try_shutdown()
+
+
+@pytest.fixture
+def ros(ros_env: dict[str, str]) -> Iterator[Ros]:
+    """An rclpy context for test nodes (made after the per-test environment is set)."""
+    r = Ros()
+    try:
+        yield r
+    finally:
+        r.close()
+
+
+# -- processes --------------------------------------------------------------------------------
+class Procs:
+    """Processes started by a test, each with a log file; all stopped at teardown."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.started: dict[str, subprocess.Popen] = {}
+
+    def start(self, name: str, cmd: list[str]) -> subprocess.Popen:
+        """Start ``cmd`` with stdout+stderr to ``<tmp>/<name>.log``."""
+        log = open(self.log_dir / f'{name}.log', 'w')  # noqa: SIM115 (kept open by the child)
+        p = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                             start_new_session=True)
+        log.close()
+        self.started[name] = p
+        return p
+
+    def log(self, name: str) -> str:
+        """The log text of a started process."""
+        return (self.log_dir / f'{name}.log').read_text(errors='replace')
+
+    def stop(self, name: str, timeout: float = 10.0) -> int:
+        """SIGINT, then SIGTERM, then SIGKILL; return the exit status."""
+        p = self.started[name]
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            if p.poll() is not None:
+                break
+            p.send_signal(sig)
+            try:
+                p.wait(timeout / 2 if sig != signal.SIGKILL else timeout)
+            except subprocess.TimeoutExpired:
+                continue
+        if p.poll() is None:
+            p.wait(timeout)
+        return p.returncode
+
+    def stop_all(self) -> None:
+        """Stop every process still running."""
+        killed = False
+        for name, p in self.started.items():
+            if p.poll() is None:
+                self.stop(name)
+                killed = killed or p.returncode == -signal.SIGKILL
+        if killed:
+            fastdds_shm_clean()
+
+
+@pytest.fixture
+def procs(tmp_path: Path, ros_env: dict[str, str]) -> Iterator[Procs]:
+    """Start processes with log files under tmp_path; all stopped at teardown."""
+    p = Procs(tmp_path)
+    try:
+        yield p
+    finally:
+        p.stop_all()

@@ -1,0 +1,185 @@
+"""The launcher: executables resolved as ros2 run does, runs to completion, Ctrl-C, failures."""
+
+from __future__ import annotations
+
+import ast
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from avc_bringup.launcher import (
+    GraphError,
+    load_graph,
+    node_command,
+    resolve_executable,
+    start_graph,
+)
+
+SRC = Path(__file__).resolve().parents[1] / 'src'
+PEERLESS = ['plant.reference_subscribers=0', 'plant.error_subscribers=0',
+            'plant.drive_publishers=0']
+
+
+def console_scripts(setup_py: Path) -> list[tuple[str, str]]:
+    """(executable, 'module:function') pairs declared in a setup.py."""
+    out = []
+    for node in ast.walk(ast.parse(setup_py.read_text())):
+        if isinstance(node, ast.Dict):
+            for key, value in zip(node.keys, node.values, strict=True):
+                if isinstance(key, ast.Constant) and key.value == 'console_scripts':
+                    for item in ast.literal_eval(value):
+                        exe, target = (s.strip() for s in item.split('='))
+                        out.append((exe, target))
+    return out
+
+
+def test_every_node_executable_resolves_as_ros2_run() -> None:
+    from ament_index_python.packages import get_package_prefix, get_packages_with_prefixes
+    index = get_packages_with_prefixes()
+    packages = sorted(p.parent.name for p in SRC.glob('*/package.xml'))
+    assert packages, SRC
+    missing = [p for p in packages if p not in index]
+    assert not missing, f'packages not in the ament index: {missing}'
+    checked = []
+    for pkg in packages:
+        setup_py = SRC / pkg / 'setup.py'
+        if not setup_py.exists():
+            continue
+        for exe, _target in console_scripts(setup_py):
+            path = Path(get_package_prefix(pkg)) / 'lib' / pkg / exe
+            assert path.is_file() and os.access(path, os.X_OK), path
+            assert resolve_executable(pkg, exe) == path
+            checked.append(f'{pkg}/{exe}')
+    assert 'gear_plant_sim/plant_node' in checked
+
+
+def test_every_entry_point_module_exists() -> None:
+    import importlib.util
+    missing = [f'{pkg}: {target}' for pkg in sorted(p.parent.name for p in SRC.glob('*/setup.py'))
+               for _, target in console_scripts(SRC / pkg / 'setup.py')
+               if importlib.util.find_spec(target.partition(':')[0]) is None]
+    assert not missing, f'entry points without a module: {missing}'
+
+
+def test_node_command_matches_ros2_run_conventions() -> None:
+    graph = load_graph('plant-only')
+    from avc_bringup.launcher import apply_overrides
+    apply_overrides(graph, ['plant.frame_size=50', 'plant.plant_options={change_at: 5}'],
+                    duration=2)
+    graph.namespace = '/rig1'
+    cmd = node_command(graph.node('plant'), graph.namespace)
+    assert cmd[0] == str(resolve_executable('gear_plant_sim', 'plant_node'))
+    assert cmd[1] == '--ros-args' and cmd[2] == '--params-file'
+    assert cmd[3].endswith('config/params/common.yaml')
+    assert cmd[5].endswith('config/params/plant.yaml')
+    assert cmd[6:8] == ['-p', 'frame_size:=50']
+    assert "plant_options:='{change_at: 5}'" in cmd
+    assert 'duration_s:=2.0' in cmd
+    assert cmd[-4:] == ['-r', '__ns:=/rig1', '-r', '__node:=plant']
+
+
+def test_bad_descriptions_are_clear_errors(tmp_path) -> None:
+    with pytest.raises(GraphError, match=r'available: .*plant-only'):
+        load_graph('no-such-graph')
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('nodes:\n  - {name: a, package: gear_plant_sim, executable: plant_node, x: 1}\n')
+    with pytest.raises(GraphError, match=r"unknown \['x'\]"):
+        load_graph(bad)
+    bad.write_text('nodes:\n  - {name: a, package: no_such_pkg, executable: x}\n')
+    with pytest.raises(GraphError, match="package 'no_such_pkg' is not in the ament index"):
+        start_graph(bad, domain_id=0, log_dir=tmp_path / 'logs')
+    with pytest.raises(GraphError, match=r'NODE\.PARAM=VALUE'):
+        start_graph('plant-only', domain_id=0, log_dir=tmp_path / 'logs', sets=['frame_size=5'])
+
+
+def test_free_running_plant_graph_completes_and_counts_misses(ros, ros_env, tmp_path) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray
+    from std_msgs.msg import Float64
+    node = ros.node('watch')
+    diags, misses = [], []
+    node.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 10)
+    node.create_subscription(Float64, 'monitor/missed_frames', misses.append, 10)
+    handle = start_graph('plant-only', domain_id=int(ros_env['ROS_DOMAIN_ID']),
+                         log_dir=tmp_path / 'logs', duration=2.0,
+                         sets=['plant.mode=free', 'plant.frame_size=100', *PEERLESS])
+    try:
+        ros.spin_until(lambda: handle.poll() is not None, 30, 'the free-running plant')
+    finally:
+        handle.stop()
+    assert handle.result == 0, (tmp_path / 'logs' / 'plant.log').read_text()
+    log = (tmp_path / 'logs' / 'plant.log').read_text()
+    assert 'run complete: 200 frames' in log and '200 missed' in log
+    assert misses and misses[-1].data > 0, (len(diags), node.get_topic_names_and_types())
+    values = {kv.key: kv.value for a in diags for s in a.status for kv in s.values}
+    assert int(values['missed_frames']) > 0
+    assert (tmp_path / 'logs' / 'ros').is_dir()
+
+
+def launch_cli(tmp_path: Path, domain: str, *args: str) -> subprocess.Popen:
+    cmd = [sys.executable, '-m', 'avc_bringup.cli', 'launch', *args, '--domain-id', domain,
+           '--log-dir', str(tmp_path / 'logs')]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+
+
+def test_launch_cli_sigint_stops_every_node(ros_env, tmp_path) -> None:
+    p = launch_cli(tmp_path, ros_env['ROS_DOMAIN_ID'], 'plant-only',
+                   '--set', 'plant.match_timeout_s=60')
+    log = tmp_path / 'logs' / 'plant.log'
+    deadline = time.monotonic() + 20
+    while not ((log.exists() and 'waiting' in log.read_text()) or 'plant, lockstep' in
+               (log.read_text() if log.exists() else '')):
+        assert time.monotonic() < deadline and p.poll() is None, 'plant did not start'
+        time.sleep(0.05)
+    t0 = time.monotonic()
+    p.send_signal(signal.SIGINT)
+    out, _ = p.communicate(timeout=20)
+    assert p.returncode == 130, out
+    assert 'plant: exit 0' in out and 'killed' not in out
+    print(f'launcher stop after SIGINT: {time.monotonic() - t0:.2f} s')
+
+
+def test_launch_cli_reports_a_failing_node(ros_env, tmp_path) -> None:
+    p = launch_cli(tmp_path, ros_env['ROS_DOMAIN_ID'], 'plant-only',
+                   '--set', 'plant.match_timeout_s=0.5')
+    out, _ = p.communicate(timeout=30)
+    assert p.returncode == 1, out
+    assert "node 'plant' failed with status 1" in out and 'peers not matched' in out
+
+
+def test_launch_cli_completes_with_status_0(ros_env, tmp_path) -> None:
+    p = launch_cli(tmp_path, ros_env['ROS_DOMAIN_ID'], 'plant-only', '--duration', '0.2',
+                   *[a for s in ['plant.mode=free', *PEERLESS] for a in ('--set', s)])
+    out, _ = p.communicate(timeout=30)
+    assert p.returncode == 0, out
+    assert 'run complete' in out
+
+
+def test_stop_escalates_to_sigkill_for_a_stuck_node(monkeypatch, tmp_path) -> None:
+    from avc_bringup import launcher
+    monkeypatch.setattr(launcher, 'STOP_WAITS', (0.3, 0.3, 5.0))
+    stuck = ('import signal, sys, time\n'
+             'signal.signal(signal.SIGINT, signal.SIG_IGN)\n'
+             'signal.signal(signal.SIGTERM, signal.SIG_IGN)\n'
+             'print("ready", flush=True)\n'
+             'time.sleep(60)\n')
+    log = tmp_path / 'stuck.log'
+    with open(log, 'w') as out:
+        popen = subprocess.Popen([sys.executable, '-c', stuck], stdout=out,
+                                 stderr=subprocess.STDOUT, start_new_session=True)
+    spec = launcher.NodeSpec(name='stuck', package='x', executable='x')
+    graph = launcher.Graph(name='g', nodes=[spec])
+    handle = launcher.GraphHandle(graph, [launcher.NodeProcess(spec, [], log, popen)], tmp_path, 0)
+    deadline = time.monotonic() + 10
+    while 'ready' not in log.read_text():
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    t0 = time.monotonic()
+    assert handle.stop() == launcher.EXIT_INTERRUPTED
+    assert popen.returncode == -signal.SIGKILL and handle.killed == ['stuck']
+    assert time.monotonic() - t0 < 3.0
