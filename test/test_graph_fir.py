@@ -1,109 +1,107 @@
-"""The 4-process lock-step graphs run; fir-benchmark equals the cores chained in-process."""
+"""The 4-process lock-step graph gives the in-process pipeline's signals, bit for bit."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
-import re
 from pathlib import Path
 
 import numpy as np
-import yaml
+import pytest
 
-from avc_bringup.launcher import find_config, load_graph, start_graph
-from avc_common.frames import decode_frame
-from avc_common.qos import LOCKSTEP
+from avc_bringup import pipeline
+from avc_bringup.graph_params import launcher_sets, node_parameters
+from avc_bringup.graph_run import run_graph, same_signals
+from avc_bringup.launcher import GraphError, load_graph
+from avc_bringup.pipeline import RunConfig
 
-FRAMES = 60
+FIELDS = ('x', 'e', 'd', 'e_w', 'y', 'v', 'u', 's_hat')
 
 
-def node_params(graph, name: str) -> dict:
-    """The parameters a node of the graph gets from its files and inline values."""
-    spec = graph.node(name)
-    out: dict = {}
-    for f in spec.params:
-        out.update(yaml.safe_load(Path(f).read_text())['/**']['ros__parameters'])
-    out.update(spec.parameters)
+def core_sources_stamp() -> list[float]:
+    """mtimes of the core sources (the nodes import them when they start, this process once)."""
+    import importlib
+    mods = ('anc_controller.fxlms', 'secondary_path_id.identifier', 'avc_common.supervisor',
+            'avc_common.fir', 'gear_plant_sim.fir_benchmark', 'actuator_driver.drive')
+    out = []
+    for name in mods:
+        with contextlib.suppress(ImportError):
+            out.append(Path(importlib.import_module(name).__file__).stat().st_mtime)
     return out
 
 
-def config(cls, params: dict):
-    names = {f.name for f in dataclasses.fields(cls)}
-    return cls(**{k: v for k, v in params.items() if k in names})
+#: the core sources as this process imported them (the nodes import them when they start)
+STAMP_AT_IMPORT = core_sources_stamp()
 
 
-def in_process(graph, frames: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """The same four cores chained without ROS, in the order of DESIGN.md §4."""
-    from actuator_driver.drive import DriveConfig, DriveCore
-    from anc_controller.fxlms import AdaptiveController, ControllerConfig
-    from gear_plant_sim.factory import make_plant
-    from secondary_path_id.identifier import IdentifierConfig, OnlineIdentifier
-
-    pp, cp = node_params(graph, 'plant'), node_params(graph, 'controller')
-    ip, dp = node_params(graph, 'identifier'), node_params(graph, 'driver')
-    n = pp['frame_size']
-    plant = make_plant('fir-benchmark', fs=pp['fs'], seed=pp['seed'], tone_hz=pp['tone_hz'],
-                       amplitude=pp['amplitude'], meas_noise_std=pp['meas_noise_std'])
-    ident = OnlineIdentifier(config(IdentifierConfig, ip), 1, 1)
-    ctrl = AdaptiveController(config(ControllerConfig, cp), 1, 1, 1, cp['s_hat_taps'])
-    drv = DriveCore(config(DriveConfig, dp), 1)
-    s_hat, v = ident.s_hat.copy(), ident.probe(n)
-    errors, controls = [], []
-    for _ in range(frames):
-        out = ctrl.control(plant.reference(n), s_hat)
-        controls.append(np.hstack((out.y, out.q)))
-        e = plant.step(drv.drive(out.y, v)).error
-        errors.append(e)
-        io = ident.update(e, v, out.q)
-        s_hat, v = ident.s_hat.copy(), ident.probe(n)
-        ctrl.update(e, io.e_w, io.e_s)
-    return errors, controls
+def compare(run: RunConfig, domain: int, tmp_path) -> None:
+    graph = run_graph(run, domain_id=domain, log_dir=tmp_path / 'logs', timeout=120)
+    ref = pipeline.run(run, progress=False)
+    if core_sources_stamp() != STAMP_AT_IMPORT:
+        pytest.skip('a core source changed since this process imported it (a concurrent edit): '
+                    'the nodes and the pipeline may run different code')
+    assert graph.status == 0
+    frames = (run.preid_samples + run.control_samples) // run.frame
+    assert all(graph.counts[t] >= frames for t in graph.counts if t != 'spid/estimate')
+    assert len(graph.e) == run.control_samples
+    same = same_signals(graph, ref, FIELDS)
+    assert all(same.values()), same
+    np.testing.assert_array_equal(graph.s_true, ref.s_true)
+    assert graph.summary()['attenuation_db'] == ref.summary()['attenuation_db']
+    print(f'\n{run.method} N = {run.frame}: bit-identical {sorted(same)}; graph steady RTF '
+          f'{graph.real_time_factor}, round trip p50/p99 {graph.round_trip_ms} ms')
 
 
-def test_fir_benchmark_graph_runs_and_matches_in_process(ros, ros_env, tmp_path) -> None:
-    from avc_interfaces.msg import SignalFrame
-    graph = load_graph(find_config('graphs', 'fir-benchmark'))
-    n, fs = node_params(graph, 'plant')['frame_size'], node_params(graph, 'plant')['fs']
-    tap = ros.node('tap')
-    errors, controls = {}, {}
-    tap.create_subscription(SignalFrame, 'plant/error',
-                            lambda m: errors.__setitem__(m.first_sample, decode_frame(m).data),
-                            LOCKSTEP)
-    tap.create_subscription(SignalFrame, 'anc/control',
-                            lambda m: controls.__setitem__(m.first_sample, decode_frame(m).data),
-                            LOCKSTEP)
-    log_dir = tmp_path / 'logs'
-    # the tap is one more subscriber of plant/error and anc/control: the count-based waits of
-    # the plant and the controller must include it
-    handle = start_graph(graph, domain_id=int(ros_env['ROS_DOMAIN_ID']), log_dir=log_dir,
-                         duration=FRAMES * n / fs,
-                         sets=['plant.error_subscribers=3', 'controller.control_subscribers=3'])
-    try:
-        ros.spin_until(lambda: handle.poll() is not None, 60, 'the fir-benchmark run')
-        ros.spin_until(lambda: len(errors) == FRAMES, 5, 'the last error frames')
-    finally:
-        handle.stop()
-    logs = {name: (log_dir / f'{name}.log').read_text() for name in handle.processes}
-    assert handle.result == 0, handle.reason + '\n' + '\n'.join(logs.values())
-    assert set(handle.returncodes().values()) == {0}
-    assert 'Traceback' not in ''.join(logs.values())
-    m = re.search(r'(\d+) frames/s, real-time factor ([\d.]+)', logs['plant'])
-    print(f'\n4-process lock-step ring, N = {n}: {m.group(1)} frames/s, RTF {m.group(2)}')
-    want_e, want_c = in_process(graph, FRAMES)
-    assert sorted(errors) == [k * n for k in range(FRAMES)]
-    for k in range(FRAMES):  # bit-identical, frame by frame
-        np.testing.assert_array_equal(controls[k * n], want_c[k], err_msg=f'control[{k}]')
-        np.testing.assert_array_equal(errors[k * n], want_e[k], err_msg=f'error[{k}]')
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize(('frame', 'method'), [(10, 'modified'), (100, 'modified'),
+                                               (10, 'eriksson'), (100, 'fxlms-true-s')])
+def test_graph_equals_pipeline(frame, method, ros_env, tmp_path) -> None:
+    run = RunConfig(frame=frame, method=method, duration_s=0.5, seed=11)
+    compare(run, int(ros_env['ROS_DOMAIN_ID']), tmp_path)
 
 
-def test_gearbox_graph_runs(ros_env, tmp_path) -> None:
-    import pytest
-    pytest.importorskip('gear_plant_sim.gearbox')
-    handle = start_graph('gearbox', domain_id=int(ros_env['ROS_DOMAIN_ID']),
-                         log_dir=tmp_path / 'logs', duration=0.1)
-    try:
-        status = handle.wait(90)
-    finally:
-        handle.stop()
-    log = (tmp_path / 'logs' / 'plant.log').read_text()
-    assert status == 0, handle.reason + '\n' + log
-    assert 'I/J/K = 6/2/2' in log and 'run complete: 10 frames' in log
+@pytest.mark.timeout(180)
+def test_graph_equals_pipeline_with_preid_and_noise(ros_env, tmp_path) -> None:
+    # pre-identification (adapt_after / preid_samples), measurement noise (plant seed), a path
+    # change (plant_options arrays), another seed
+    run = RunConfig(frame=50, method='modified', duration_s=0.4, preid_s=0.1, seed=5,
+                    meas_noise_std=0.01, change_at_s=0.2, change='gain3')
+    compare(run, int(ros_env['ROS_DOMAIN_ID']), tmp_path)
+
+
+def test_node_parameters_are_the_pipeline_configs() -> None:
+    run = RunConfig(frame=20, method='eriksson', seed=9, preid_s=0.1, mu_w=0.02)
+    params = node_parameters(run)
+    ctl, ident = run.controller_config(), run.identifier_config()
+    for f in dataclasses.fields(ctl):
+        if 'description' in f.metadata:
+            assert params['controller'][f.name] == getattr(ctl, f.name), f.name
+    for f in dataclasses.fields(ident):
+        if 'description' in f.metadata:
+            assert params['identifier'][f.name] == getattr(ident, f.name), f.name
+    assert params['controller']['adapt_after'] == params['identifier']['preid_samples'] == 1000
+    assert params['plant']['plant_options']['seed'] == run.seeds()[0]
+    assert params['plant']['duration_s'] == pytest.approx(1.1)
+    assert 'fixed_s_hat' not in params['controller']
+    true_s = node_parameters(dataclasses.replace(run, method='fxlms-true-s'))['controller']
+    assert true_s['fixed_s_hat'].startswith('{shape: [1, 1, 32]')
+    assert all(p['frame_size'] == 20 for p in params.values())
+    with pytest.raises(ValueError, match='whole number of frames'):
+        node_parameters(RunConfig(frame=30, duration_s=0.5))
+
+
+def test_fir_benchmark_graph_uses_the_pipeline_defaults() -> None:
+    from avc_bringup.launcher import apply_overrides
+    graph = load_graph('fir-benchmark')
+    apply_overrides(graph, runs=['method=eriksson', 'seed=4'], duration=0.3)
+    want = node_parameters(RunConfig(frame=100, method='eriksson', seed=4, duration_s=0.3))
+    for node, params in want.items():
+        got = graph.node(node).parameters
+        assert {k: got[k] for k in params} == params, node
+    assert launcher_sets(RunConfig(frame=100))[0] == 'plant.frame_size=100'
+    with pytest.raises(GraphError, match='no run_config'):
+        apply_overrides(load_graph('plant-only'), runs=['seed=1'])
+    with pytest.raises(GraphError, match=r"unknown field\(s\) \['bogus'\]"):
+        apply_overrides(load_graph('fir-benchmark'), runs=['bogus=1'])
+    with pytest.raises(GraphError, match='whole number of frames'):
+        apply_overrides(load_graph('fir-benchmark'), runs=['frame=3'], duration=0.5)

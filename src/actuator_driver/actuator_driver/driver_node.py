@@ -11,6 +11,8 @@ import sys
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import numpy as np
+
 from actuator_driver.drive import DriveConfig, DriveCore
 from avc_common.config import param
 from avc_common.frames import encode_frame
@@ -48,11 +50,14 @@ class DriverNode(AvcNode):
         self.join = self.make_join('drive', frame_size=self.n, fs=self.fs)
         self.join.add_input('control', self.j + cfg.num_errors).add_input('probe', self.j)
         self.pub_drive = self.create_publisher(SignalFrame, 'actuator/drive', LOCKSTEP)
-        self.create_subscription(SignalFrame, 'anc/control', self._on_control, LOCKSTEP)
-        self.create_subscription(SignalFrame, 'spid/probe', self._on_probe, LOCKSTEP)
+        sub_c = self.create_subscription(SignalFrame, 'anc/control', self._on_control, LOCKSTEP)
+        sub_p = self.create_subscription(SignalFrame, 'spid/probe', self._on_probe, LOCKSTEP)
         self._pending: list[tuple[int, dict[str, Any]]] = []
         self.wait_for_peers({'actuator/drive subscribers': (self.pub_drive.get_subscription_count,
-                                                            cfg.drive_subscribers)},
+                                                            cfg.drive_subscribers),
+                             # both sides of every match (see the controller node)
+                             'anc/control publishers': (sub_c.get_publisher_count, 1),
+                             'spid/probe publishers': (sub_p.get_publisher_count, 1)},
                             cfg.match_timeout_s, lambda: self._drive([]))
 
     def _on_change(self, name: str, value: Any) -> None:
@@ -71,8 +76,12 @@ class DriverNode(AvcNode):
             return
         done, self._pending = self._pending, []
         for k0, frames in done:
-            u = self.core.drive(frames['control'].data[:, :self.j], frames['probe'].data)
+            # contiguous copies of the channel slices: the cores' matrix products then sum in the
+            # same order as the in-process pipeline's (bit-identical results)
+            y = np.array(frames['control'].data[:, :self.j])
+            u = self.core.drive(y, frames['probe'].data)
             self.pub_drive.publish(encode_frame(u, k0, self.fs, self._names))
+            self.counters['frames'] += 1
             self.monitor({'clipped_samples': self.core.counters.clipped_samples},
                          self.core.counters.frames)
 

@@ -10,6 +10,12 @@ Per frame k (lock-step, DESIGN.md §4):
 
 Both are FrameJoins (avc_common.join); the two alternate strictly (control k, update k,
 control k+1, ...), as the core requires.
+
+Fixed estimate (standard FxLMS with the true S, method 'fxlms-true-s' of the pipeline): with
+``fixed_s_hat`` set (YAML ``{shape: [K, J, L], taps: [...]}``, see
+``avc_bringup.graph_params.fixed_s_hat_text``) the controller filters x by that estimate and
+ignores the content of ``spid/estimate`` (it still waits for it, so the graph keeps its shape
+and its lock-step order).
 """
 
 from __future__ import annotations
@@ -20,9 +26,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import yaml
 
 from anc_controller.fxlms import AdaptiveController, ControllerConfig
-from avc_common.config import param
+from avc_common.config import ConfigError, param
 from avc_common.frames import FrameError, decode_secondary_path, encode_frame
 from avc_common.node_base import AvcNode, run_node
 from avc_common.qos import ESTIMATE, LOCKSTEP
@@ -45,6 +52,29 @@ class ControllerNodeConfig:
     match_timeout_s: float = param(30.0, 'wall time to wait for the peers before failing [s]',
                                    lo=0.1, hi=3600.0, read_only=True)
     monitor_decimation: int = param(10, 'frames per monitor/* sample', lo=1, hi=1_000_000)
+    fixed_s_hat: str = param('', "fixed secondary-path estimate, YAML '{shape: [K, J, L_s], "
+                             "taps: [...]}' (row-major); set: spid/estimate is only waited for, "
+                             "its taps are not used (standard FxLMS with a known S); '': use the "
+                             'estimates', read_only=True)
+
+
+def parse_fixed_s_hat(text: str, shape: tuple[int, int, int]) -> np.ndarray | None:
+    """The ``fixed_s_hat`` parameter as a (K, J, L_s) array (None for '').
+
+    :raises ConfigError: naming the parameter for bad YAML or a wrong shape.
+    """
+    if not text.strip():
+        return None
+    try:
+        spec = yaml.safe_load(text)
+        arr = np.asarray(spec['taps'], dtype=float).reshape(spec['shape'])
+    except (yaml.YAMLError, TypeError, KeyError, ValueError) as err:
+        raise ConfigError(f"parameter 'fixed_s_hat' must be YAML '{{shape: [K, J, L_s], taps: "
+                          f"[...]}}': {err}") from None
+    if arr.shape != shape:
+        raise ConfigError(f"parameter 'fixed_s_hat' must have shape (K, J, L_s) = {shape}, got "
+                          f'{arr.shape}')
+    return arr
 
 
 class ControllerNode(AvcNode):
@@ -54,8 +84,12 @@ class ControllerNode(AvcNode):
         super().__init__('controller')
         self.cfg = cfg = self.declare_config(ControllerNodeConfig, on_change=self._on_change)
         self.monitor_decimation = cfg.monitor_decimation
+        fixed = parse_fixed_s_hat(cfg.fixed_s_hat, (cfg.num_errors, cfg.num_actuators,
+                                                    cfg.s_hat_taps))
+        self.use_estimate = fixed is None
         self.core = AdaptiveController(self.declare_config(ControllerConfig), cfg.num_references,
-                                       cfg.num_actuators, cfg.num_errors, cfg.s_hat_taps)
+                                       cfg.num_actuators, cfg.num_errors, cfg.s_hat_taps,
+                                       fixed_s_hat=fixed)
         self.n, self.fs = cfg.frame_size, cfg.fs
         j, k = cfg.num_actuators, cfg.num_errors
         self._names = [f'y{i}' for i in range(j)] + [f'q{i}' for i in range(k)]
@@ -66,12 +100,17 @@ class ControllerNode(AvcNode):
         self._ready: deque[tuple[int, dict[str, Any]]] = deque()
         self._next_control = 0  # first_sample of the next frame allowed to be controlled
         self.pub_control = self.create_publisher(SignalFrame, 'anc/control', LOCKSTEP)
-        self.create_subscription(SignalFrame, 'plant/reference', self._on_reference, LOCKSTEP)
-        self.create_subscription(SecondaryPath, 'spid/estimate', self._on_estimate, ESTIMATE)
-        self.create_subscription(SignalFrame, 'plant/error', self._on_error, LOCKSTEP)
-        self.create_subscription(SignalFrame, 'spid/error_w', self._on_error_w, LOCKSTEP)
+        subs = {t: self.create_subscription(cls, t, cb, qos) for t, cls, cb, qos in (
+            ('plant/reference', SignalFrame, self._on_reference, LOCKSTEP),
+            ('spid/estimate', SecondaryPath, self._on_estimate, ESTIMATE),
+            ('plant/error', SignalFrame, self._on_error, LOCKSTEP),
+            ('spid/error_w', SignalFrame, self._on_error_w, LOCKSTEP))}
+        # both sides of every match: a sample sent to a reader that has not matched its writer
+        # yet is dropped and only repaired at the writer's next heartbeat (a stall of seconds)
         self.wait_for_peers({'anc/control subscribers': (self.pub_control.get_subscription_count,
-                                                         cfg.control_subscribers)},
+                                                         cfg.control_subscribers),
+                             **{f'{t} publishers': (s.get_publisher_count, 1)
+                                for t, s in subs.items()}},
                             cfg.match_timeout_s, self._control_ready)
 
     def _on_change(self, name: str, value: Any) -> None:
@@ -103,7 +142,8 @@ class ControllerNode(AvcNode):
     def _control_ready(self) -> None:
         while self.peers_ready and self._ready and self._ready[0][0] == self._next_control:
             k0, frames = self._ready.popleft()
-            out = self.core.control(frames['reference'].data, frames['estimate'].taps)
+            s_hat = frames['estimate'].taps if self.use_estimate else None
+            out = self.core.control(frames['reference'].data, s_hat)
             self.pub_control.publish(encode_frame(np.hstack((out.y, out.q)), k0, self.fs,
                                                   self._names))
             self._next_control = -1  # wait for update k
@@ -112,7 +152,9 @@ class ControllerNode(AvcNode):
         k = self.cfg.num_errors
         for k0, frames in done:
             e_ws = frames['error_w'].data
-            self.core.update(frames['error'].data, e_ws[:, :k], e_ws[:, k:])
+            # contiguous copies of the slices: the matrix products of the core then sum in the
+            # same order as in the in-process pipeline (bit-identical results)
+            self.core.update(frames['error'].data, np.array(e_ws[:, :k]), np.array(e_ws[:, k:]))
             self.counters['frames'] += 1
             self._next_control = k0 + self.n
             self.monitor({'w_norm': self.core.w_norm}, self.counters['frames'])

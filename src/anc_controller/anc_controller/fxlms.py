@@ -3,17 +3,25 @@
 Pure numpy, no rclpy. Multichannel: I references x, J actuators (control y), K error sensors.
 Sign convention (the paper's Eqs. 15-17): the plant adds the control, e = d + S * (y + v').
 
-Per sample n (the paper's algorithm, Figs. 11-13)::
+Per sample n (the paper's algorithm, Figs. 11-13, with the robustness mechanisms of
+docs/ALGORITHM.md "Robust modified FxLMS"; the paper's plain form is q_method='nlms',
+q_control=False, gate=False)::
 
     y_j(n)       = sum_i sum_l W[j, i, l] x_i(n - l)                        control,  Eq. 11
     q_k(n)       = sum_i sum_l Q[k, i, l] x_i(n - l)                        Q(z) of Fig. 13
+                   [+ sum_j sum_l S_hat[k, j, l] y_j(n - l)  when q_control]
     xf[k,j,i](n) = sum_l S_hat[k, j, l] x_i(n - l)                          filtered-x, Eq. 14
     W[j,i,l]    <- (1 - mu_w gamma_w) W[j,i,l] - mu_w sum_k xf[k,j,i](n - l) eps_k(n)   Eq. 13/16
-    Q[k,i,l]    <- (1 - mu_q gamma_q) Q[k,i,l] + mu_q e_s,k(n) x_i(n - l)
+                   (only while the identification gate is open; avc_common.supervisor)
+    Q            'nlms': Q[k,i,l] <- (1 - mu_q gamma_q) Q[k,i,l] + mu_q e_s,k(n) x_i(n - l)
+                 'ls':   R <- lam R + x x^T, c <- lam c + x t^T, t = e_s + Q*x,
+                         Q^T = (R + delta I)^-1 c,  lam = 1 - 1/q_memory
 
 with eps = e_w (modified, Eq. 17) or e (standard FxLMS, Eriksson), and e_w, e_s formed by the
 identifier (secondary_path_id): e_w = e - S_hat * v', e_s = e_w - q. W descends e_w^2; Q learns
-the part of e_w that the reference predicts, so that e_s is free of it (docs/ALGORITHM.md).
+the part of e_w that the reference predicts (with q_control: the primary path d = P*x alone),
+so that e_s is free of it. The gate holds W until P(e_s) < gate_ratio P(e - e_w); the watchdog
+resets W and closes the gate when P(e_w) > watchdog_factor x its level at the opening.
 
 Block form: within a frame of N samples the filters are frozen and each update is the sum of the
 N per-sample terms (block LMS). With N = 1 this is exactly the per-sample algorithm. Each frame
@@ -27,7 +35,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from avc_common.config import param, validate
-from avc_common.fir import TapDelayLine
+from avc_common.fir import TapDelayLine, fir_apply
+from avc_common.supervisor import IdentificationSupervisor
 
 METHODS = ('modified', 'eriksson', 'fxlms')
 
@@ -45,6 +54,16 @@ class ControllerConfig:
     mu_w: float = param(0.01, 'step size mu_w of W (Eq. 13)', lo=0.0, hi=10.0)
     mu_q: float = param(0.5, 'step size mu_q of Q (normalised by the reference power when '
                         'normalize_q)', lo=0.0, hi=10.0)
+    q_control: bool = param(True, 'q = Q * x + S_hat * y instead of Q * x: Q then models the '
+                            'primary path alone and does not have to follow W (0: the paper)',
+                            read_only=True)
+    q_method: str = param('ls', "adaptation of Q: 'ls' (exponentially weighted regularised "
+                          "least squares, memory q_memory) or 'nlms' (mu_q, the first "
+                          "implementation)", choices=('ls', 'nlms'), read_only=True)
+    q_memory: float = param(1000.0, 'memory 1 / (1 - lambda) of the LS Q [samples]', lo=1.0,
+                            hi=1e9)
+    q_reg: float = param(1e-5, 'regularisation of the LS Q relative to the mean reference '
+                         'power in its window', lo=0.0, hi=1e6)
     normalize_q: bool = param(True, 'normalised Q step: mu_q / (eps + ||x window||^2), so that '
                               'Q tracks e_w within a few samples whatever the reference level')
     leak_w: float = param(0.0, 'leakage gamma_w of W: W <- (1 - mu_w gamma_w) W - ...', lo=0.0,
@@ -54,11 +73,16 @@ class ControllerConfig:
     norm_eps: float = param(1e-6, 'regularisation eps of the normalised steps', lo=0.0, hi=1e6)
     decentralized: bool = param(False, 'adapt only W_jj and Q_kk (needs I = J = K): one loop per '
                                 'reference/actuator/sensor triple', read_only=True)
-    watchdog_factor: float = param(2.0, 'divergence watchdog: reset W (and Q) to zero when the '
-                                   'short-term power of the W error exceeds this multiple of its '
-                                   'level with W = 0 (0: off, the paper)', lo=0.0, hi=1e6)
-    watchdog_tau: int = param(100, 'time constant of the watchdog power estimate [samples]', lo=1,
-                              hi=10**7)
+    gate: bool = param(True, 'identification gate: W adapts only once the online estimate is '
+                       'trustworthy, P(e_s) < gate_ratio P(e - e_w) (ignored by fxlms)')
+    gate_ratio: float = param(0.02, 'gate threshold on P(e_s) / P(S_hat * v\') (e - e_w = '
+                              'S_hat * v\'): the residual of the identification relative to the '
+                              'modelled probe response', lo=0.0, hi=1e6)
+    gate_tau: int = param(50, 'time constant of the gate and watchdog power estimates '
+                          '[samples]', lo=1, hi=10**7)
+    watchdog_factor: float = param(2.0, 'divergence watchdog: reset W to zero and close the gate '
+                                   'when P(e_w) exceeds this multiple of its level when the gate '
+                                   'opened (W = 0); 0: off. Only with the gate', lo=0.0, hi=1e6)
     adapt_after: int = param(0, 'samples before W adapts (offline pre-identification time)', lo=0,
                              hi=10**9, read_only=True)
 
@@ -110,11 +134,26 @@ class AdaptiveController:
         # Filtered references, channels in (k, j, i) order so that the W gradient of a frame,
         # sum_n sum_k xf[k,j,i](n - l) eps_k(n), is one product e (N K) @ xf (N K, J I L_w).
         self._xf_line = TapDelayLine(self.k * self.j * self.i, config.taps_w)
+        self._q_r = np.zeros((self.i * config.taps_q,) * 2)  # LS Q: weighted sum x x^T
+        self._q_c = np.zeros((self.i * config.taps_q, self.k))  # ... and sum x t^T
+        self._y_line = TapDelayLine(self.j, s_hat_taps)  # y_j(n - l), for S_hat * y in q
         self._x_win: np.ndarray | None = None
         self.samples = 0
-        self.resets = 0  # watchdog resets so far
-        self._p_err = 0.0  # short-term power of the W error (exponential average)
-        self._p_free = 0.0  # the same while W = 0: the uncontrolled level
+        # Identification gate and divergence watchdog (avc_common.supervisor).
+        self.gated = config.gate and config.method != 'fxlms'
+        self.supervisor = IdentificationSupervisor(config.gate_ratio, config.gate_tau,
+                                                   config.watchdog_factor, self.k,
+                                                   config.decentralized, enabled=self.gated)
+
+    @property
+    def resets(self) -> int:
+        """Watchdog resets of W so far."""
+        return self.supervisor.resets
+
+    @property
+    def gate_opened_at(self) -> list[int]:
+        """Sample indices (end of frame) at which the identification gate opened."""
+        return self.supervisor.opened_at
 
     def control(self, x: np.ndarray, s_hat: np.ndarray | None = None) -> ControlOutput:
         """Compute the frame's control y = W * x and q = Q * x; filter x by S_hat (Eq. 14).
@@ -133,6 +172,10 @@ class AdaptiveController:
         y = self._taps(win, cfg.taps_w).reshape(n, -1) @ self._w2.T
         if self.use_q:
             q = self._taps(win, cfg.taps_q).reshape(n, -1) @ self._q2.T
+            if cfg.q_control:
+                # + S_hat * y: the modelled control contribution, so that Q only has to learn
+                # the primary path (d = P * x), which does not move when W adapts.
+                q = q + fir_apply(self._y_line.push(y), s_hat)
         else:
             q = np.zeros((n, self.k))
         # xf[n, (k, j), i] = sum_l S_hat[k, j, l] x_i(n - l)
@@ -153,9 +196,8 @@ class AdaptiveController:
         n = len(e)
         start, self.samples = self.samples, self.samples + n
         eps = e_w if cfg.method == 'modified' else e
-        if cfg.watchdog_factor > 0:
-            self._watchdog(eps)
-        if start + n > cfg.adapt_after:
+        rows = self._supervise(e, e_w, e_s) if self.gated else None
+        if start + n > cfg.adapt_after and (rows is None or rows.any()):
             xf_win = self._xf_line.window()  # (N, K J I, L_w)
             first = max(0, cfg.adapt_after - start)  # samples of the frame before adaptation
             if first:
@@ -165,44 +207,79 @@ class AdaptiveController:
             grad = eps.reshape(1, -1) @ xf2  # sum_n sum_k eps_k(n) xf[k,j,i](n - l)
             if self._w_mask is not None:
                 grad *= self._w_mask.reshape(1, -1)
+            grad = grad.reshape(self.j, -1)
+            if rows is not None and not rows.all():
+                grad *= rows[:, None]  # decentralised: only the loops whose gate is open
             mu = cfg.mu_w
             if cfg.normalized:
                 mu = mu / (cfg.norm_eps + float(np.vdot(xf2, xf2)) / m)
             if cfg.leak_w:
-                self._w2 *= (1.0 - cfg.mu_w * cfg.leak_w) ** m
-            self._w2 -= mu * grad.reshape(self.j, -1)
+                leak = (1.0 - cfg.mu_w * cfg.leak_w) ** m
+                if rows is None or rows.all():
+                    self._w2 *= leak
+                else:
+                    self._w2[rows] *= leak
+            self._w2 -= mu * grad
         if self.use_q:
             x2 = self._taps(self._x_win, cfg.taps_q).reshape(n, -1)
-            grad_q = e_s.T @ x2  # (K, I L_q): sum_n e_s,k(n) x_i(n - l)
-            if self._q_mask is not None:
-                grad_q *= self._q_mask.reshape(self.k, -1)
-            mu = cfg.mu_q
-            if cfg.normalize_q:
-                mu = mu / (cfg.norm_eps + float(np.vdot(x2, x2)) / n)
-            if cfg.leak_q:
-                self._q2 *= (1.0 - cfg.mu_q * cfg.leak_q) ** n
-            self._q2 += mu * grad_q
+            if cfg.q_method == 'ls':
+                self._update_q_ls(x2, e_s)
+            else:
+                grad_q = e_s.T @ x2  # (K, I L_q): sum_n e_s,k(n) x_i(n - l)
+                if self._q_mask is not None:
+                    grad_q *= self._q_mask.reshape(self.k, -1)
+                mu = cfg.mu_q
+                if cfg.normalize_q:
+                    mu = mu / (cfg.norm_eps + float(np.vdot(x2, x2)) / n)
+                if cfg.leak_q:
+                    self._q2 *= (1.0 - cfg.mu_q * cfg.leak_q) ** n
+                self._q2 += mu * grad_q
         self._x_win = None
 
-    def _watchdog(self, eps: np.ndarray) -> None:
-        """Reset W and Q when the error power rises above ``watchdog_factor`` x its W = 0 level.
+    def _update_q_ls(self, x2: np.ndarray, e_s: np.ndarray) -> None:
+        """Q by exponentially weighted, regularised least squares on the target t = e_s + Q*x.
 
-        The level with W = 0 is tracked while W is zero (at the start and after each reset); a
-        run whose error grows past it is diverging (e.g. S_hat with more than 90 degrees of
-        phase error at a reference frequency), and a restart from W = 0 with the estimate
-        identified meanwhile is safer than letting the drive saturate.
+        R <- lam^N R + sum_n x(n) x(n)^T,  r <- lam^N r + sum_n x(n) t(n)^T,
+        Q^T = (R + delta I)^-1 r,  delta = q_reg tr(R) / (I L_q) + 1e-12,
+        lam = 1 - 1/q_memory. Converges in ~2 L_q samples whatever the eigenvalue spread of
+        the reference (tones + broadband), yet absorbs only ~dim/q_memory of the probe.
         """
         cfg = self.config
-        a = 1.0 / cfg.watchdog_tau
-        p_frame = float(np.vdot(eps, eps)) / eps.size
-        decay = (1.0 - a) ** len(eps)
-        self._p_err = decay * self._p_err + (1.0 - decay) * p_frame
-        if not self.w.any():
-            self._p_free = self._p_err
-        elif self._p_err > cfg.watchdog_factor * self._p_free:
-            self.w[...] = 0.0
-            self.q[...] = 0.0
-            self.resets += 1
+        n = len(x2)
+        t = e_s + x2 @ self._q2.T  # (N, K): e_w minus the S_hat * y part, the LS target
+        lam = (1.0 - 1.0 / cfg.q_memory) ** n
+        self._q_r *= lam
+        self._q_r += x2.T @ x2
+        self._q_c *= lam
+        self._q_c += x2.T @ t
+        if self._q_mask is None:
+            r = self._q_r
+            delta = cfg.q_reg * float(np.trace(r)) / len(r) + 1e-12
+            self._q2[...] = np.linalg.solve(r + delta * np.eye(len(r)), self._q_c).T
+        else:
+            taps = cfg.taps_q
+            for k in range(self.k):
+                sl = slice(k * taps, (k + 1) * taps)  # columns of reference i = k
+                r = self._q_r[sl, sl]
+                delta = cfg.q_reg * float(np.trace(r)) / taps + 1e-12
+                self._q2[k, sl] = np.linalg.solve(r + delta * np.eye(taps), self._q_c[sl, k])
+
+    def _supervise(self, e: np.ndarray, e_w: np.ndarray, e_s: np.ndarray) -> np.ndarray:
+        """Run the gate / watchdog on this frame; reset W where it fired; return the W rows
+        (J,) that may adapt in this frame."""
+        sup = self.supervisor
+        opened = sup.update(e, e_w, e_s)
+        fire = sup.fired
+        if fire.any():
+            # Reset W where it fired. Q is kept: with q_control it models the primary path,
+            # which the transient (a few tens of samples against q_memory) hardly disturbs.
+            if self.config.decentralized:
+                self.w[fire] = 0.0  # W_jj of the loops j = k whose watchdog fired
+            else:
+                self.w[...] = 0.0
+        if self.config.decentralized:
+            return opened
+        return np.repeat(opened, self.j)
 
     def _taps(self, win: np.ndarray, taps: int) -> np.ndarray:
         """The first ``taps`` lags of a regressor window (no copy when all of them)."""

@@ -13,6 +13,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     'demo': ('avc_bringup.demo', 'set up and run the main job, print the result table'),
     'simulate': ('avc_bringup.simulate', 'run plant, controller, identifier and driver in-process'),
     'launch': ('avc_bringup.launcher', 'start a graph description as separate ROS 2 processes'),
+    'run': ('avc_bringup.ros2run', "start one node's installed executable (as ros2 run does)"),
+    'replay': ('avc_bringup.player', 'replay a recorded bag into the graph (or --verify a run)'),
+    'report': ('avc_bringup.report', 'plots and a markdown summary of a recorded bag'),
+    'bag': ('avc_bringup.bag_cli', 'bag tools: `./avc bag info BAG`'),
     'test': ('avc_bringup.testing', 'run the whole test suite (ruff + pytest)'),
 }
 

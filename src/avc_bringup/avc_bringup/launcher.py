@@ -13,6 +13,10 @@ A graph description is a YAML file (``config/graphs/<name>.yaml`` of this packag
         namespace: ''              # optional, relative to the graph's
         remap: {plant/error: /rig1/accel}
         ends_run: true             # its exit 0 completes the run (default: the node 'plant')
+    run_config: {duration_s: 2.0}  # optional: RunConfig fields (avc_bringup.pipeline); the
+                                   # nodes' core parameters are then derived from it exactly as
+                                   # the in-process pipeline's (avc_bringup.graph_params);
+                                   # --run FIELD=VALUE changes a field
 
 Each node is started by its *installed* executable, resolved as ``ros2 run`` does
 (``get_package_prefix(pkg)/lib/<pkg>/<exe>``), with ``--ros-args``; its stdout and stderr go to
@@ -46,7 +50,7 @@ import yaml
 PACKAGE = 'avc_bringup'
 NODE_KEYS = {'name', 'package', 'executable', 'params', 'parameters', 'namespace', 'remap',
              'ends_run', 'args'}
-GRAPH_KEYS = {'description', 'namespace', 'nodes', 'duration_s'}
+GRAPH_KEYS = {'description', 'namespace', 'nodes', 'duration_s', 'run_config'}
 #: Bounded waits of the stop sequence [s]: after SIGINT, after SIGTERM, after SIGKILL.
 STOP_WAITS = (5.0, 3.0, 2.0)
 EXIT_INTERRUPTED = 130
@@ -123,6 +127,9 @@ class Graph:
     nodes: list[NodeSpec]
     namespace: str = ''
     description: str = ''
+    #: RunConfig fields the core parameters of the nodes are derived from
+    #: (avc_bringup.graph_params), or None; consumed by :func:`apply_overrides`.
+    run_config: dict[str, Any] | None = None
 
     def node(self, name: str) -> NodeSpec:
         """The node called ``name``.
@@ -195,18 +202,81 @@ def load_graph(description: str | Path | Mapping[str, Any]) -> Graph:
     dupes = sorted({n for n in names if names.count(n) > 1})
     if dupes:
         raise GraphError(f'graph {name!r}: duplicate node name(s) {dupes}')
+    run_config = data.get('run_config')
+    if run_config is not None and not isinstance(run_config, dict):
+        raise GraphError(f'graph {name!r}: run_config must be a mapping of RunConfig fields')
     return Graph(name=name, nodes=nodes, namespace=str(data.get('namespace') or ''),
-                 description=str(data.get('description') or ''))
+                 description=str(data.get('description') or ''),
+                 run_config=None if run_config is None else dict(run_config))
 
 
-def apply_overrides(graph: Graph, sets: Iterable[str] = (), duration: float | None = None) -> None:
-    """Apply ``--set node.param=value`` (value parsed as YAML) and ``--duration S``.
+def _parse_assignment(item: str, what: str) -> tuple[str, Any]:
+    key, sep, raw = item.partition('=')
+    if not (sep and key):
+        raise GraphError(f'{what} {item!r}: expected FIELD=VALUE')
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ''
+    except yaml.YAMLError:
+        value = raw
+    return key.strip(), value
+
+
+def apply_run_config(graph: Graph, runs: Iterable[str] = (),
+                     duration: float | None = None) -> None:
+    """Derive the nodes' core parameters from the graph's ``run_config`` (+ ``--run`` fields).
+
+    The parameters are exactly the in-process pipeline's for the same RunConfig
+    (:func:`avc_bringup.graph_params.node_parameters`), so ``./avc launch fir-benchmark`` and
+    ``./avc simulate`` run the same cores. ``duration`` is the RunConfig's ``duration_s`` (the
+    control time). The run config is consumed (``graph.run_config`` becomes None).
+
+    :raises GraphError: for an unknown field, a bad value or a graph without run_config.
+    """
+    runs = list(runs)
+    if graph.run_config is None:
+        if runs:
+            raise GraphError(f'graph {graph.name!r} has no run_config: --run cannot be used')
+        return
+    from avc_bringup.graph_params import node_parameters
+    from avc_bringup.pipeline import RunConfig
+    fields = dict(graph.run_config)
+    for item in runs:
+        key, value = _parse_assignment(item, '--run')
+        fields[key] = value
+    if duration is not None:
+        fields['duration_s'] = float(duration)
+    if isinstance(fields.get('harmonics'), list):
+        fields['harmonics'] = tuple(tuple(h) for h in fields['harmonics'])
+    known = {f.name for f in dataclasses.fields(RunConfig)}
+    unknown = sorted(set(fields) - known)
+    if unknown:
+        raise GraphError(f'run_config: unknown field(s) {unknown}; known: {sorted(known)}')
+    try:
+        params = node_parameters(RunConfig(**fields))
+    except (TypeError, ValueError) as err:
+        raise GraphError(f'run_config: {err}') from None
+    for node, values in params.items():
+        graph.node(node).parameters.update(values)
+    graph.run_config = None
+
+
+def apply_overrides(graph: Graph, sets: Iterable[str] = (), duration: float | None = None,
+                    runs: Iterable[str] = ()) -> None:
+    """Apply the run config (``--run field=value``), ``--set node.param=value`` (value parsed
+    as YAML) and ``--duration S``.
 
     :param graph: the graph, changed in place.
     :param sets: ``node.param=value`` strings (``*.param=value`` sets it on every node).
-    :param duration: run length [s] given to the run-ending nodes as ``duration_s``.
+    :param duration: run length [s] given to the run-ending nodes as ``duration_s`` (for a
+        graph with a run_config: the RunConfig's control time ``duration_s``).
+    :param runs: ``field=value`` strings of RunConfig fields (graphs with a run_config).
     :raises GraphError: for a malformed override or an unknown node.
     """
+    if graph.run_config is not None:
+        apply_run_config(graph, runs, duration)
+        duration = None
+    elif list(runs):
+        raise GraphError(f'graph {graph.name!r} has no run_config: --run cannot be used')
     for item in sets:
         key, sep, raw = item.partition('=')
         node, dot, pname = key.partition('.')
@@ -416,7 +486,7 @@ def default_domain_id() -> int:
 def start_graph(description: str | Path | Mapping[str, Any] | Graph,
                 domain_id: int | None = None, log_dir: str | Path | None = None,
                 sets: Sequence[str] = (), duration: float | None = None,
-                env: Mapping[str, str] | None = None) -> GraphHandle:
+                env: Mapping[str, str] | None = None, runs: Sequence[str] = ()) -> GraphHandle:
     """Start every node of a graph description as its own process.
 
     :param description: graph name, path, parsed mapping or :class:`Graph`.
@@ -425,10 +495,11 @@ def start_graph(description: str | Path | Mapping[str, Any] | Graph,
     :param sets: ``node.param=value`` overrides.
     :param duration: run length [s] of the run-ending nodes (``duration_s``).
     :param env: extra environment variables for the nodes.
+    :param runs: ``field=value`` RunConfig fields (graphs with a run_config).
     :raises GraphError: before anything is started, for a bad description or executable.
     """
     graph = description if isinstance(description, Graph) else load_graph(description)
-    apply_overrides(graph, sets, duration)
+    apply_overrides(graph, sets, duration, runs)
     domain = default_domain_id() if domain_id is None else int(domain_id)
     if not 0 <= domain <= 101:
         raise GraphError(f'domain id must be in 0..101 (Fast DDS ports), got {domain}')
@@ -474,6 +545,10 @@ def _parser() -> argparse.ArgumentParser:
                    help='run length [s] (duration_s of the plant); 0 runs until Ctrl-C')
     p.add_argument('--set', dest='sets', action='append', default=[], metavar='NODE.PARAM=VALUE',
                    help='parameter override (repeatable); NODE may be * for every node')
+    p.add_argument('--run', dest='runs', action='append', default=[], metavar='FIELD=VALUE',
+                   help='RunConfig field of a graph with a run_config (fir-benchmark), e.g. '
+                   'method=eriksson, frame=10, seed=3, preid_s=0.5: the nodes then get the '
+                   'parameters ./avc simulate uses (repeatable; --set applies after)')
     p.add_argument('--log-dir', default=None, help='directory for the per-node log files')
     p.add_argument('--timeout', type=float, default=None,
                    help='wall-clock limit [s]: stop the graph and fail when it is exceeded')
@@ -503,7 +578,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0 if args.list else 2
     try:
         graph = load_graph(args.graph)
-        apply_overrides(graph, args.sets, args.duration)
+        apply_overrides(graph, args.sets, args.duration, args.runs)
         if args.print_only:
             for spec in graph.nodes:
                 print(' '.join(node_command(spec, graph.namespace)))

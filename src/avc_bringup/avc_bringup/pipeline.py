@@ -31,11 +31,14 @@ from actuator_driver.drive import DriveConfig, DriveCore
 from anc_controller.fxlms import AdaptiveController, ControllerConfig
 from avc_bringup import metrics
 from gear_plant_sim.fir_benchmark import S_EQ18, FirBenchmarkConfig, FirBenchmarkPlant
+from gear_plant_sim.factory import make_plant
 from gear_plant_sim.plant_core import Plant
 from secondary_path_id.identifier import IdentifierConfig, OnlineIdentifier, delta_s_db
 
-METHODS = ('modified', 'eriksson', 'fxlms-true-s')
-PLANTS = ('fir-benchmark',)
+METHODS = ('modified', 'modified-plain', 'eriksson', 'fxlms-true-s')
+PLANTS = ('fir-benchmark', 'gearbox')
+#: Normalised Q step of 'modified-plain' (the fast Q of the first implementation).
+PLAIN_MU_Q = 0.5
 
 #: Secondary-path changes of the tracking scenarios (applied to every path at ``change_at_s``).
 PATH_CHANGES: dict[str, Callable[[np.ndarray], np.ndarray]] = {
@@ -58,8 +61,11 @@ class RunConfig:
     preid_s: float = 0.0
     seed: int = 0
     taps: int = 32
+    #: Lengths of W and of Q when they differ from ``taps`` (which is then L_s, the S_hat length).
+    taps_w: int | None = None
+    taps_q: int | None = None
     mu_w: float = 0.01
-    mu_q: float = ControllerConfig.mu_q
+    mu_q: float | None = None  # None: the method's default (ControllerConfig.mu_q; 0.5 plain)
     mu_s: float = IdentifierConfig.mu_s
     probe_variance: float = 0.001
     normalized: bool = False
@@ -71,7 +77,12 @@ class RunConfig:
     change_at_s: float | None = None
     change: str = 'sign-flip'
     decentralized: bool = False
+    #: (time [s from the start of control], shaft speed [rpm]) steps, for plants with set_speed.
+    speed_steps: tuple[tuple[float, float], ...] = ()
     plant_options: dict[str, Any] = field(default_factory=dict)
+    #: Extra ControllerConfig / IdentifierConfig fields (override the method preset).
+    controller_options: dict[str, Any] = field(default_factory=dict)
+    identifier_options: dict[str, Any] = field(default_factory=dict)
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad value."""
@@ -102,20 +113,40 @@ class RunConfig:
         return int(plant_seed), int(probe_seed >> np.uint64(1))
 
     def controller_config(self) -> ControllerConfig:
-        """The controller's parameters for this run."""
-        method = {'modified': 'modified', 'eriksson': 'eriksson', 'fxlms-true-s': 'fxlms'}
-        return ControllerConfig(method=method[self.method], taps_w=self.taps, taps_q=self.taps,
-                                mu_w=self.mu_w, mu_q=self.mu_q, leak_w=self.leak_w,
-                                normalized=self.normalized, decentralized=self.decentralized,
-                                adapt_after=self.preid_samples)
+        """The controller's parameters for this run (method preset, then controller_options)."""
+        method = {'modified': 'modified', 'modified-plain': 'modified', 'eriksson': 'eriksson',
+                  'fxlms-true-s': 'fxlms'}
+        preset: dict[str, Any] = {}
+        if self.method != 'modified':
+            # The paper's algorithms as written: no identification gate, no watchdog.
+            preset.update(gate=False, watchdog_factor=0.0, q_method='nlms', q_control=False)
+        mu_q = self.mu_q
+        if mu_q is None:
+            mu_q = PLAIN_MU_Q if self.method == 'modified-plain' else ControllerConfig.mu_q
+        cfg = ControllerConfig(method=method[self.method], taps_w=self.taps_w or self.taps,
+                               taps_q=self.taps_q or self.taps,
+                               mu_w=self.mu_w, mu_q=mu_q, leak_w=self.leak_w,
+                               normalized=self.normalized, decentralized=self.decentralized,
+                               adapt_after=self.preid_samples, **preset)
+        return dataclasses.replace(cfg, **self.controller_options) if self.controller_options \
+            else cfg
 
     def identifier_config(self) -> IdentifierConfig:
-        """The identifier's parameters for this run."""
-        probe = {'modified': 'energy', 'eriksson': 'constant', 'fxlms-true-s': 'off'}
-        return IdentifierConfig(taps=self.taps, mu_s=self.mu_s, probe=probe[self.method],
-                                probe_variance=self.probe_variance,
-                                use_q=self.method == 'modified', decentralized=self.decentralized,
-                                preid_samples=self.preid_samples, seed=self.seeds()[1])
+        """The identifier's parameters for this run (method preset, then identifier_options)."""
+        probe = {'modified': 'energy', 'modified-plain': 'energy', 'eriksson': 'constant',
+                 'fxlms-true-s': 'off'}
+        cfg = IdentifierConfig(taps=self.taps, mu_s=self.mu_s, probe=probe[self.method],
+                               probe_variance=self.probe_variance,
+                               use_q=self.method in ('modified', 'modified-plain'),
+                               decentralized=self.decentralized,
+                               preid_samples=self.preid_samples, seed=self.seeds()[1])
+        ctl = self.controller_config()  # the identifier mirrors the controller's gate
+        cfg = dataclasses.replace(cfg, gate=ctl.gate and ctl.method != 'fxlms',
+                                  gate_ratio=ctl.gate_ratio, gate_tau=ctl.gate_tau,
+                                  watchdog_factor=ctl.watchdog_factor,
+                                  normalize_probe=self.method == 'modified')
+        return dataclasses.replace(cfg, **self.identifier_options) if self.identifier_options \
+            else cfg
 
     def plant_config(self) -> FirBenchmarkConfig:
         """The FIR benchmark plant's parameters for this run."""
@@ -144,12 +175,24 @@ class Cores:
     s_true: np.ndarray | None
 
 
+def make_run_plant(run: RunConfig, *, reference: np.ndarray | None = None,
+                   disturbance: np.ndarray | None = None) -> Plant:
+    """The run's plant: the FIR benchmark, or the gearbox (with its uncontrolled twin, so that
+    the disturbance d is known for the metrics; ``plant_options`` go to GearboxPlant)."""
+    if run.plant == 'fir-benchmark':
+        return FirBenchmarkPlant(run.plant_config(), reference=reference, disturbance=disturbance)
+    if reference is not None or disturbance is not None:
+        raise ValueError('signals can be injected into the fir-benchmark plant only')
+    options = {'track_disturbance': True, **run.plant_options}
+    return make_plant('gearbox', fs=run.fs, seed=run.seeds()[0], **options)
+
+
 def build_cores(run: RunConfig, *, reference: np.ndarray | None = None,
                 disturbance: np.ndarray | None = None,
                 probe_source: np.ndarray | None = None) -> Cores:
     """Make the plant and the cores for ``run`` (signals may be injected, see the cores)."""
     run.validate()
-    plant = FirBenchmarkPlant(run.plant_config(), reference=reference, disturbance=disturbance)
+    plant = make_run_plant(run, reference=reference, disturbance=disturbance)
     s_true = plant.secondary_path(run.taps)
     i, j, k = plant.num_references, plant.num_actuators, plant.num_errors
     fixed = s_true if run.method == 'fxlms-true-s' else None
@@ -164,6 +207,7 @@ class RunResult:
 
     config: RunConfig
     fs: float
+    x: np.ndarray
     e: np.ndarray
     d: np.ndarray
     e_w: np.ndarray
@@ -198,14 +242,12 @@ class RunResult:
 
 
 def mu_max_eq20(result: RunResult) -> float | None:
-    """Eq. 20 bound 2 / (P_x L) with P_x the power of the reference filtered by the true S."""
-    if result.s_true is None:
+    """Eq. 20 bound 2 / (P_x L), P_x the largest power of a reference filtered by a true path."""
+    if result.s_true is None or not len(result.x):
         return None
-    cores = build_cores(dataclasses.replace(result.config, duration_s=0.1, preid_s=0.0,
-                                            change_at_s=None))
-    x = cores.plant.reference(int(0.1 * result.fs))
     from scipy.signal import lfilter  # only needed for this report
 
+    x = result.x[:round(0.1 * result.fs)]
     p_x = max(float(np.mean(lfilter(s, 1.0, x[:, i]) ** 2))
               for s in result.s_true.reshape(-1, result.s_true.shape[-1])
               for i in range(x.shape[1]))
@@ -226,11 +268,14 @@ def run(config: RunConfig, *, snapshots_s: Sequence[float] = (), progress: bool 
     plant, ctl, ident, drive = cores.plant, cores.controller, cores.identifier, cores.drive
     n_pre, n_ctl, n = config.preid_samples, config.control_samples, config.frame
     total = n_pre + n_ctl
-    k, j = plant.num_errors, plant.num_actuators
+    i, k, j = plant.num_references, plant.num_errors, plant.num_actuators
     rec = {name: np.zeros((total, width)) for name, width in
-           (('e', k), ('d', k), ('e_w', k), ('y', j), ('v', j), ('u', j))}
+           (('x', i), ('e', k), ('d', k), ('e_w', k), ('y', j), ('v', j), ('u', j))}
     frames = -(-total // n)
     w_norm, gain = np.zeros(frames), np.zeros(frames)
+    speed_at = sorted((n_pre + round(t * config.fs), rpm) for t, rpm in config.speed_steps)
+    if speed_at and not hasattr(plant, 'set_speed'):
+        raise ValueError(f'plant {config.plant!r} has no shaft speed to step')
     snap_at = sorted((n_pre + int(round(t * config.fs)), t) for t in snapshots_s)
     snapshots: dict[float, np.ndarray] = {}
     use_estimate = config.method != 'fxlms-true-s'
@@ -242,6 +287,8 @@ def run(config: RunConfig, *, snapshots_s: Sequence[float] = (), progress: bool 
     for f in range(frames):
         a = f * n
         m = min(n, total - a)
+        while speed_at and speed_at[0][0] <= a:
+            plant.set_speed(speed_at.pop(0)[1])
         while snap_at and snap_at[0][0] <= a:
             snapshots[snap_at.pop(0)[1]] = ident.s_hat.copy()
         x = plant.reference(m)
@@ -253,14 +300,18 @@ def run(config: RunConfig, *, snapshots_s: Sequence[float] = (), progress: bool 
         ctl.update(pf.error, idout.e_w, idout.e_s)
         sl = slice(a, a + m)
         d = pf.disturbance if pf.disturbance is not None else np.full_like(pf.error, np.nan)
-        for name, val in (('e', pf.error), ('d', d), ('e_w', idout.e_w), ('y', out.y),
+        for name, val in (('x', x), ('e', pf.error), ('d', d), ('e_w', idout.e_w), ('y', out.y),
                           ('v', v), ('u', u)):
             rec[name][sl] = val
         w_norm[f], gain[f] = ctl.w_norm, float(np.mean(ident.gain))
-        # Stop early once the run has clearly diverged (|e| > 1000 max |d| so far, or NaN).
+        # Stop early once the run has clearly diverged: |e| > 1000 max |d| so far, a non-finite
+        # error, or a non-finite controller (whose drive frames the drive core then zeroes, so
+        # that e itself stays finite).
         d_max = max(d_max, float(np.max(np.abs(d), initial=0.0)))
         e_max = float(np.max(np.abs(pf.error), initial=0.0))
-        if not np.isfinite(e_max) or (d_max > 0 and e_max > metrics.DIVERGENCE_FACTOR * d_max):
+        if (not np.isfinite(e_max) or not np.isfinite(w_norm[f])
+                or drive.counters.nonfinite_frames
+                or (d_max > 0 and e_max > metrics.DIVERGENCE_FACTOR * d_max)):
             is_diverged = True
             break
         if bar:

@@ -31,6 +31,19 @@ class LoopParams:
     energy_ref: float = 1.0
     force_limit: float = 200.0
     norm_eps: float = 1e-6
+    # Robust modified algorithm (docs/ALGORITHM.md): LS Q, q with S_hat * y, gate + watchdog,
+    # probe-power-normalised S_hat step while W is held, tracking step while W adapts.
+    q_method: str = 'ls'  # 'ls' | 'nlms'
+    q_memory: float = 1000.0
+    q_reg: float = 1e-5
+    q_control: bool = True
+    gate: bool = True
+    gate_ratio: float = 0.02
+    gate_tau: int = 50
+    watchdog_factor: float = 2.0
+    track_factor: float = 0.01
+    normalize_probe: bool = True
+    probe_floor: float = 0.01
 
 
 def run_loop(p: LoopParams, x: np.ndarray, d: np.ndarray, s_true: np.ndarray,
@@ -54,12 +67,23 @@ def run_loop(p: LoopParams, x: np.ndarray, d: np.ndarray, s_true: np.ndarray,
     step_s = 0.0 if p.probe_variance == 0 else p.mu_s / (lt * p.probe_variance)
     w = np.zeros((n_act, n_ref, lt))
     q = np.zeros((n_err, n_ref, lt))
-    s_hat = np.zeros((n_err, n_act, lt)) if s_fixed is None else s_fixed.copy()
+    s_hat = (s_fixed.copy() if (s_fixed is not None and p.method == 'fxlms')
+             else np.zeros((n_err, n_act, lt)))
     xbuf = np.zeros((n_ref, lt))  # xbuf[i, l] = x_i(n - l)
     xfbuf = np.zeros((n_err, n_act, n_ref, lt))  # xf[k, j, i](n - l)
     vbuf = np.zeros((n_act, lt))  # v'_j(n - l), as used by S_hat
     ubuf = np.zeros((n_act, ls_true))  # u_j(n - l), the plant's secondary path input
     gain = 0.0
+    ybuf = np.zeros((n_act, lt))  # y_j(n - l), for S_hat * y in q
+    nq = n_ref * lt
+    rq = np.zeros((nq, nq))  # LS Q: sum lam^(n-m) x(m) x(m)^T over the stacked (i, l) window
+    cq = np.zeros((nq, n_err))  # ... sum lam^(n-m) x(m) t(m)^T
+    lam = 1.0 - 1.0 / p.q_memory
+    gated = p.gate and p.method != 'fxlms'
+    g_dec = 1.0 - 1.0 / p.gate_tau
+    p_es = p_m = p_w = p_open = 0.0  # gate / watchdog powers (one supervisor, K summed)
+    is_open = not gated
+    s_open = s_hat.copy()
     out = {name: np.zeros((t_len, width)) for name, width in
            (('e', n_err), ('e_w', n_err), ('y', n_act), ('v', n_act))}
     for n in range(t_len):
@@ -78,6 +102,12 @@ def run_loop(p: LoopParams, x: np.ndarray, d: np.ndarray, s_true: np.ndarray,
                        for k in range(n_err)])
         if p.method != 'modified':
             qn[:] = 0.0
+        qx = qn.copy()  # Q * x alone (the LS target below adds it back to e_s)
+        ybuf = np.roll(ybuf, 1, axis=1)
+        ybuf[:, 0] = y
+        if p.method == 'modified' and p.q_control:
+            qn = qn + np.array([sum(np.dot(s_hat[k, j], ybuf[j]) for j in range(n_act))
+                                for k in range(n_err)])
         # Filtered reference with the S_hat in force now.
         xfbuf = np.roll(xfbuf, 1, axis=3)
         for k in range(n_err):
@@ -99,16 +129,45 @@ def run_loop(p: LoopParams, x: np.ndarray, d: np.ndarray, s_true: np.ndarray,
         e_w = e - np.array([sum(np.dot(s_hat[k, j], vbuf[j]) for j in range(n_act))
                             for k in range(n_err)])
         e_s = e_w - qn
+        # Gate and watchdog (the same state machine in the controller and the identifier).
+        if gated:
+            p_es = g_dec * p_es + (1 - g_dec) * float(np.mean(e_s * e_s))
+            m = e - e_w
+            p_m = g_dec * p_m + (1 - g_dec) * float(np.mean(m * m))
+            p_w = g_dec * p_w + (1 - g_dec) * float(np.mean(e_w * e_w))
+            fired = False
+            if is_open and p.watchdog_factor > 0 and p_w > p.watchdog_factor * p_open:
+                # Reset W, back to the S_hat of the opening; re-identify first.
+                w[...] = 0.0
+                s_hat[...] = s_open
+                is_open, fired = False, True
+            if not is_open and not fired and p_es < p.gate_ratio * p_m:
+                is_open, p_open = True, p_w
+                s_open = s_hat.copy()
         if p.method != 'fxlms':
+            step = step_s
+            if p.normalize_probe and p.probe_variance > 0:
+                energy = float(np.sum(vbuf * vbuf)) / n_act
+                step = p.mu_s / max(energy, p.probe_floor * lt * p.probe_variance)
+            if gated and is_open:
+                step = step_s * p.track_factor
             for k in range(n_err):
                 for j in range(n_act):
-                    s_hat[k, j] += step_s * e_s[k] * vbuf[j]
+                    s_hat[k, j] += step * e_s[k] * vbuf[j]
         # Control updates (Eqs. 13, 16, 17).
         eps = e_w if p.method == 'modified' else e
-        for j in range(n_act):
-            for i in range(n_ref):
-                w[j, i] -= p.mu_w * sum(xfbuf[k, j, i] * eps[k] for k in range(n_err))
-        if p.method == 'modified':
+        if is_open:
+            for j in range(n_act):
+                for i in range(n_ref):
+                    w[j, i] -= p.mu_w * sum(xfbuf[k, j, i] * eps[k] for k in range(n_err))
+        if p.method == 'modified' and p.q_method == 'ls':
+            xs = xbuf.reshape(-1)  # (i, l) stacked
+            t = e_s + qx
+            rq = lam * rq + np.outer(xs, xs)
+            cq = lam * cq + np.outer(xs, t)
+            delta = p.q_reg * float(np.trace(rq)) / nq + 1e-12
+            q = np.linalg.solve(rq + delta * np.eye(nq), cq).T.reshape(n_err, n_ref, lt)
+        elif p.method == 'modified':
             mu_q = p.mu_q / (p.norm_eps + float(np.sum(xbuf * xbuf))) if p.normalize_q else p.mu_q
             for k in range(n_err):
                 for i in range(n_ref):

@@ -22,6 +22,7 @@ and exit status 2, never a traceback.
 from __future__ import annotations
 
 import sys
+import time
 from collections import Counter
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -60,6 +61,9 @@ class AvcNode(Node):
         self.monitor_decimation = monitor_decimation
         self.status_message = 'starting'
         self.peers_ready = False
+        self.cpu_at_ready: float | None = None  # process CPU time when the peers matched
+        from rclpy.task import Future
+        self.finished = Future()  # done once finish() was called (ends run_node's spin)
         self._joins: dict[str, FrameJoin] = {}
         self._monitor_pubs: dict[str, Any] = {}
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', MONITOR)
@@ -164,6 +168,7 @@ class AvcNode(Node):
                 timer.cancel()
                 self.status_message = 'running'
                 self.peers_ready = True
+                self.cpu_at_ready = time.process_time()
                 on_ready()
                 return
             if (self._steady.now() - t0).nanoseconds * 1e-9 > timeout:
@@ -189,6 +194,18 @@ class AvcNode(Node):
         if self.exit_code is None:
             self.exit_code = code
             self.publish_diagnostics()
+            self.finished.set_result(code)
+
+
+def _log_cpu(node: Node) -> None:
+    """Print the CPU time since the peers were matched and its cost per processed frame."""
+    start = getattr(node, 'cpu_at_ready', None)
+    frames = getattr(node, 'counters', {}).get('frames', 0)
+    if start is None or not frames:
+        return
+    cpu = time.process_time() - start
+    print(f'{node.get_name()}: cpu time {cpu:.3f} s for {frames} frames since the peers matched, '
+          f'{cpu / frames * 1e3:.3f} ms per frame', file=sys.stderr, flush=True)
 
 
 def run_node(node_cls: type[Node], args: list[str] | None = None) -> int:
@@ -212,8 +229,14 @@ def run_node(node_cls: type[Node], args: list[str] | None = None) -> int:
         node = node_cls()
         executor = EventsExecutor()
         executor.add_node(node)
+        # the loop runs in C++ until finish() completes the future (or SIGINT/SIGTERM shut the
+        # context down): a Python spin_once loop costs ~0.1 ms per event more
+        done = getattr(node, 'finished', None)
         while rclpy.ok() and getattr(node, 'exit_code', None) is None:
-            executor.spin_once(timeout_sec=0.1)
+            if done is not None:
+                executor.spin_until_future_complete(done, timeout_sec=1.0)
+            else:
+                executor.spin_once(timeout_sec=0.1)
         return int(getattr(node, 'exit_code', None) or 0)
     except (KeyboardInterrupt, ExternalShutdownException):
         return int(getattr(node, 'exit_code', None) or 0)
@@ -222,5 +245,6 @@ def run_node(node_cls: type[Node], args: list[str] | None = None) -> int:
         return EXIT_CONFIG
     finally:
         if node is not None:
+            _log_cpu(node)
             node.destroy_node()
         rclpy.try_shutdown()

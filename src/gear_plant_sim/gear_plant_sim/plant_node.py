@@ -5,7 +5,8 @@ Publishes ``plant/reference`` (I channels), ``plant/error`` (K channels), ``plan
 (J channels), joined by first_sample with :class:`avc_common.join.FrameJoin`.
 
 Lock-step (``mode: lockstep``): once its peers are matched (at least ``reference_subscribers``,
-``error_subscribers`` and ``drive_publishers``; bounded by ``match_timeout_s``), it publishes
+``error_subscribers``, ``disturbance_subscribers`` and ``drive_publishers``; bounded by
+``match_timeout_s``) and ``start_delay_s`` later (the peers' own discovery), it publishes
 /clock = 0 and reference[0]; when drive[k] arrives it steps the core, publishes error[k]
 (+ disturbance[k]), /clock = end of frame k and reference[k + 1]. After ``duration_s`` it exits
 with status 0.
@@ -13,12 +14,17 @@ with status 0.
 Free-running (``mode: free``): a wall-clock timer per frame (N / fs). At each tick the drive of
 the frame is taken if it arrived; otherwise the miss is counted (``/diagnostics``,
 ``monitor/missed_frames``) and the last drive is held or zero is applied (``miss_policy``).
+
+Timing (both modes): the frame round trip, reference[k] published -> drive[k] received, is kept
+per frame; its p50/p99 are on /diagnostics and, with the frames/s and the real-time factor after
+frame 0 (the start-up joins excluded), in the final ``run complete`` line.
 """
 
 from __future__ import annotations
 
 import math
 import sys
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -64,6 +70,14 @@ class PlantNodeConfig:
                              choices=('hold', 'zero'))
     match_timeout_s: float = param(30.0, 'wall time to wait for the peers before failing [s]',
                                    lo=0.1, hi=3600.0, read_only=True)
+    start_delay_s: float = param(0.3, 'wall time from the peers being matched to reference[0] [s]: '
+                                 'lets the peers finish their own discovery (a sample sent to a '
+                                 'reader that has not matched its writer yet is repaired only at '
+                                 "the writer's next heartbeat, a stall of seconds)", lo=0.0,
+                                 hi=60.0, read_only=True)
+    ack_timeout_s: float = param(0.5, 'at the end of the run: wall time to wait for the last '
+                                 'frames to be acknowledged by every subscriber [s]', lo=0.0,
+                                 hi=60.0, read_only=True)
     stall_timeout_s: float = param(30.0, 'lock-step: wall time without a drive frame after which '
                                    'the run fails with the join status (0: wait forever) [s]',
                                    lo=0.0, hi=3600.0, read_only=True)
@@ -73,6 +87,8 @@ class PlantNodeConfig:
                                    read_only=True)
     drive_publishers: int = param(1, 'publishers of actuator/drive to wait for', lo=0, hi=100,
                                   read_only=True)
+    disturbance_subscribers: int = param(0, 'subscribers of plant/disturbance to wait for (a tap '
+                                         'or a recorder)', lo=0, hi=100, read_only=True)
     frame_id: str = param('plant', 'header.frame_id of the published frames', read_only=True)
     monitor_decimation: int = param(10, 'frames per monitor/* sample', lo=1, hi=1_000_000)
 
@@ -126,13 +142,19 @@ class PlantNode(AvcNode):
         self._names = {key: [f'{key[0]}{c}' for c in range(count)] for key, count in (
             ('x', self.plant.num_references), ('e', self.plant.num_errors))}
         self._frame_timer = None
+        # frame round trip: reference[k] published -> drive[k] received [s], per frame
+        self._t_ref: dict[int, float] = {}
+        self.round_trips: list[float] = []
         self.wait_for_peers({
             'plant/reference subscribers': (self.pub_ref.get_subscription_count,
                                             cfg.reference_subscribers),
             'plant/error subscribers': (self.pub_err.get_subscription_count,
                                         cfg.error_subscribers),
             'actuator/drive publishers': (self.sub_drive.get_publisher_count,
-                                          cfg.drive_publishers)}, cfg.match_timeout_s, self._start)
+                                          cfg.drive_publishers),
+            'plant/disturbance subscribers': (self.pub_dist.get_subscription_count,
+                                              cfg.disturbance_subscribers)},
+            cfg.match_timeout_s, self._start_after_delay)
         self.get_logger().info(
             f'{cfg.plant} plant, {cfg.mode}, N = {self.n}, fs = {self.fs} Hz, I/J/K = '
             f'{self.plant.num_references}/{self.plant.num_actuators}/{self.plant.num_errors}, '
@@ -160,6 +182,17 @@ class PlantNode(AvcNode):
         elif name == 'monitor_decimation':
             self.monitor_decimation = value
 
+    def _start_after_delay(self) -> None:
+        if self.cfg.start_delay_s <= 0:
+            self._start()
+            return
+
+        def once() -> None:
+            timer.cancel()
+            self._start()
+
+        timer = self.create_timer(self.cfg.start_delay_s, once, clock=self._steady)
+
     def _start(self) -> None:
         self._t_start = self._steady.now()
         if self.cfg.mode == 'lockstep' and self.cfg.stall_timeout_s > 0:
@@ -185,6 +218,9 @@ class PlantNode(AvcNode):
 
     # -- frames ---------------------------------------------------------------------------
     def _on_drive(self, msg: SignalFrame) -> None:
+        t_ref = self._t_ref.pop(msg.first_sample, None)
+        if t_ref is not None:
+            self.round_trips.append(time.perf_counter() - t_ref)
         for _, frames in self.join.offer('drive', msg):
             self._step(frames['drive'].data)
 
@@ -198,11 +234,16 @@ class PlantNode(AvcNode):
 
     def _publish_reference(self) -> None:
         x = self.plant.reference(self.n)
-        self.pub_ref.publish(encode_frame(x, self.frame * self.n, self.fs, self._names['x'],
-                                          self.cfg.frame_id))
+        k0 = self.frame * self.n
+        self.pub_ref.publish(encode_frame(x, k0, self.fs, self._names['x'], self.cfg.frame_id))
+        self._t_ref[k0] = time.perf_counter()
+        if len(self._t_ref) > 1000:  # drive frames that never came (free mode, misses)
+            self._t_ref.pop(next(iter(self._t_ref)))
 
     def _step(self, u: np.ndarray) -> None:
         k0 = self.frame * self.n
+        if self.frame == 0:
+            self._t_first_step = time.perf_counter()
         out = self.plant.step(u)
         self._u_last = u
         fid = self.cfg.frame_id
@@ -223,14 +264,43 @@ class PlantNode(AvcNode):
     def _complete(self) -> None:
         if self._frame_timer is not None:
             self._frame_timer.cancel()
-        for pub in (self.pub_err, self.pub_dist, self.pub_clock):
-            pub.wait_for_all_acked(Duration(seconds=2.0))
+        # timing of the frames (before the wait for the acknowledgements below)
         wall = (self._steady.now() - self._t_start).nanoseconds * 1e-9
+        steady = max(time.perf_counter() - self._t_first_step, 1e-9)  # from the step of frame 0
+        # let the last frames reach their subscribers before the process ends (bounded: a
+        # reader's acknowledgement can wait for a heartbeat of seconds; the data went out)
+        t_ack = time.perf_counter()
+        deadline = t_ack + self.cfg.ack_timeout_s
+        for pub in (self.pub_err, self.pub_dist, self.pub_clock):
+            left = max(deadline - time.perf_counter(), 0.0)
+            pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
+        t_ack = time.perf_counter() - t_ack
+        p50, p99 = self.round_trip_ms()
+        rest = self.frame - 1
         self.finish(0, f'run complete: {self.frame} frames of {self.n} samples '
                     f'({self.frame * self.n / self.fs} s), '
                     f'{self.counters["missed_frames"]} missed; {wall:.3f} s wall from the first '
                     f'reference, {self.frame / max(wall, 1e-9):.0f} frames/s, real-time factor '
-                    f'{self.frame * self.n / self.fs / max(wall, 1e-9):.2f}')
+                    f'{self.frame * self.n / self.fs / max(wall, 1e-9):.2f}; after frame 0: '
+                    f'{rest / steady:.0f} frames/s, real-time factor '
+                    f'{rest * self.n / self.fs / steady:.2f}; frame round trip '
+                    f'p50 {p50:.3f} ms, p99 {p99:.3f} ms; last frames acknowledged in '
+                    f'{t_ack:.3f} s')
+
+    def round_trip_ms(self) -> tuple[float, float]:
+        """Median and 99th percentile of reference[k] -> drive[k] [ms] (nan before any)."""
+        if not self.round_trips:
+            return math.nan, math.nan
+        p50, p99 = np.percentile(np.asarray(self.round_trips) * 1e3, [50, 99])
+        return float(p50), float(p99)
+
+    def diagnostic_values(self) -> dict[str, Any]:
+        """The node's counters plus the frame round-trip percentiles [ms]."""
+        values = super().diagnostic_values()
+        values['missed_frames'] = self.counters['missed_frames']
+        if self.round_trips:
+            values['round_trip_p50_ms'], values['round_trip_p99_ms'] = self.round_trip_ms()
+        return values
 
 
 def main(args: list[str] | None = None) -> None:

@@ -55,6 +55,34 @@ def test_tacho_reference_is_mesh_phase() -> None:
         )
 
 
+def test_tacho_reference_gains() -> None:
+    """'inverse-s': a_h = 1/σ_max(S(h f_m)) of the error paths, re-evaluated at set_speed;
+    a tuple gives fixed amplitudes; unknown kinds are refused."""
+    plant = GearboxPlant(harmonics=(1, 2, 3), reference_gain='inverse-s')
+    S = plant.secondary_path(1024)  # FIR S, long enough for its DTFT to match the model FRF
+    for rpm in (500.0, 1000.0):
+        plant.set_speed(rpm)
+        want = []
+        for h in (1, 2, 3):
+            z = np.exp(-2j * np.pi * h * plant.mesh_frequency / plant.fs * np.arange(1024))
+            want.append(1.0 / np.linalg.svd(S @ z, compute_uv=False)[0])
+        np.testing.assert_allclose(plant.reference_gains, want, rtol=1e-3)
+        r = plant.reference(40)
+        amp = np.hypot(r[:, 0::2], r[:, 1::2])
+        np.testing.assert_allclose(amp, np.broadcast_to(plant.reference_gains, amp.shape),
+                                   rtol=1e-9)
+    assert plant.reference_gains[0] == pytest.approx(10.7, rel=0.02)  # 466.7 Hz at 1000 rpm
+    fixed = GearboxPlant(harmonics=(1, 2), reference_gain=(2.0, 0.5))
+    r = fixed.reference(30)
+    np.testing.assert_allclose(np.hypot(r[:, 0], r[:, 1]), 2.0, rtol=1e-12)
+    np.testing.assert_allclose(np.hypot(r[:, 2], r[:, 3]), 0.5, rtol=1e-12)
+    np.testing.assert_array_equal(GearboxPlant(harmonics=(1,)).reference_gains, [1.0])
+    with pytest.raises(ValueError):
+        GearboxPlant(reference_gain='bogus')
+    with pytest.raises(ValueError):
+        GearboxPlant(harmonics=(1, 2), reference_gain=(1.0,))
+
+
 def test_set_speed_keeps_phase_continuous() -> None:
     plant = GearboxPlant(harmonics=(1,))
     plant.step(np.zeros((100, 2)))

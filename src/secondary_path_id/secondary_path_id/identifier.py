@@ -5,8 +5,16 @@ through the actuators. Per sample n (paper Eqs. 15, 17, 19; Fig. 13)::
 
     e_w(n)  = e(n) - sum_j sum_l S_hat[k, j, l] v'_j(n - l)       e with the probe removed, Eq. 17
     e_s(n)  = e_w(n) - q(n)            (q = Q * x from the controller; e_s = e_w without Q)
-    S_hat[k,j,l] <- S_hat[k,j,l] + mu_s e_s,k(n) v'_j(n - l)        LMS, Eq. 15 with e' -> e_s
+    S_hat[k,j,l] <- S_hat[k,j,l] + mu_n e_s,k(n) v'_j(n - l)        LMS, Eq. 15 with e' -> e_s
     v'_j(n+1) = v_j(n+1) * g(n),  g(n) = mean_k e_w,k(n)^2 / e_ref^2  energy-weighted, Eq. 19
+
+with the step mu_n (docs/ALGORITHM.md):
+    gate closed (W held):   mu_n = mu_s / max(||v'_n||^2 / J, probe_floor L sigma^2)
+                            (normalize_probe: NLMS on the applied probe window v'_n)
+    gate open (W adapts):   mu_n = track_factor mu_s / (L sigma^2)
+    paper / plain:          mu_n = mu_s / (L sigma^2)
+The gate is the controller's (avc_common.supervisor), run here on the same e, e_w, e_s with the
+same parameters, so that both nodes switch on the same sample.
 
 v is zero-mean white Gaussian of variance sigma^2 (the paper's "variance sigma"), drawn from a
 seeded PCG64 stream per frame in (sample, actuator) order. e_w(n) depends on v'(n), so the gain
@@ -27,6 +35,7 @@ import numpy as np
 
 from avc_common.config import param, validate
 from avc_common.fir import TapDelayLine
+from avc_common.supervisor import IdentificationSupervisor
 
 PROBES = ('energy', 'constant', 'off')
 
@@ -49,6 +58,24 @@ class IdentifierConfig:
     gain_max: float = param(1.0, 'ceiling of the Eq. 19 gain g (inf: the paper); bounds the probe '
                             'power so that a large error cannot feed back through it',
                             lo=0.0, hi=float('inf'))
+    gate: bool = param(True, 'mirror the controller\'s identification gate (avc_common.supervisor, '
+                       'same parameters as the controller\'s): full step mu_s while W is held, '
+                       'track_factor mu_s while W adapts')
+    gate_ratio: float = param(0.02, 'gate threshold on P(e_s) / P(S_hat * v\') (= the '
+                              'controller\'s)', lo=0.0, hi=1e6)
+    gate_tau: int = param(50, 'time constant of the gate power estimates [samples] (= the '
+                          'controller\'s)', lo=1, hi=10**7)
+    watchdog_factor: float = param(2.0, 'watchdog factor (= the controller\'s); 0: off', lo=0.0,
+                                   hi=1e6)
+    track_factor: float = param(0.01, 'S_hat step while the gate is open (W adapting), relative '
+                                'to mu_s: W transients leave d + S*y in e_s that Q has not yet '
+                                'followed, which would otherwise swamp the probe', lo=0.0,
+                                hi=1.0)
+    normalize_probe: bool = param(True, 'while W is held, NLMS step on the probe actually '
+                                  'applied, mu_s / max(||v\'_n||^2 / J, probe_floor L '
+                                  'sigma^2); else per unit sigma^2, mu_s / (L sigma^2)')
+    probe_floor: float = param(0.01, 'floor of the normalising probe power, relative to sigma^2',
+                               lo=1e-6, hi=1.0)
     use_q: bool = param(True, 'subtract q = Q * x from e_w before the S_hat update (Fig. 13)')
     leak_s: float = param(0.0, 'leakage of S_hat', lo=0.0, hi=1.0)
     decentralized: bool = param(False, 'identify only the paths k = j (needs J = K) and weight '
@@ -99,10 +126,14 @@ class OnlineIdentifier:
         self._rng = np.random.Generator(np.random.PCG64(config.seed))
         self._v_line = TapDelayLine(self.j, config.taps)
         self._s2 = self.s_hat.reshape(self.k, -1)  # (K, J L_s) view, the regressor layout
+        self._s_open = self._s2.copy()  # S_hat when the gate last opened (watchdog restore)
         # Eq. 19 gain for the next frame (per actuator if decentralised): e_w(-1) = 0 -> v'(0) = 0.
         self.gain: float | np.ndarray = 0.0
         self.samples = 0  # samples identified so far
         self._pending: np.ndarray | None = None
+        self.supervisor = IdentificationSupervisor(config.gate_ratio, config.gate_tau,
+                                                   config.watchdog_factor, self.k,
+                                                   config.decentralized, enabled=config.gate)
 
     @property
     def sigma(self) -> float:
@@ -135,13 +166,50 @@ class OnlineIdentifier:
         v2 = self._v_line.push(v).reshape(n, -1)  # (N, J L_s): v'_j(n - l)
         e_w = e - v2 @ self._s2.T
         e_s = e_w - q if (cfg.use_q and q is not None) else e_w
+        opened = self.supervisor.update(e, e_w, e_s) if cfg.gate else None
+        if opened is not None:
+            sup = self.supervisor
+            if sup.started.any():  # snapshot the estimate that opened the gate
+                rows = np.broadcast_to(sup.started, (self.k,))
+                self._s_open[rows] = self._s2[rows]
+            if sup.fired.any():  # watchdog: back to that estimate, then re-identify
+                rows = np.broadcast_to(sup.fired, (self.k,))
+                self._s2[rows] = self._s_open[rows]
         if cfg.probe != 'off' or self.samples < cfg.preid_samples:
-            grad = e_s.T @ v2  # (K, J L_s): sum_n e_s,k(n) v'_j(n - l)
+            # Step per sensor row k (decentralised: row k <-> actuator j = k), shape (K, 1).
+            step = np.full((self.k, 1), self.step_size)
+            var = cfg.probe_variance
+            if cfg.normalize_probe and var > 0:
+                # While W is held: NLMS on the probe actually applied (the Eq. 19 gain makes it
+                # g^2 sigma^2 << sigma^2): sample n weighted by 1 / max(||v'_n||^2 / J,
+                # probe_floor L sigma^2), ||v'_n||^2 = sum_j sum_l v'_j(n - l)^2.
+                floor = cfg.probe_floor * cfg.taps * var
+                v3 = v2.reshape(n, self.j, -1)
+                energy = np.einsum('njl,njl->nj', v3, v3)  # (N, J)
+                if cfg.decentralized:
+                    wgt = 1.0 / np.maximum(energy, floor)  # (N, K): row k, actuator j = k
+                else:
+                    wgt = np.repeat(1.0 / np.maximum(energy.mean(axis=1, keepdims=True), floor),
+                                    self.k, axis=1)
+                grad = (e_s * wgt).T @ v2  # (K, J L_s): sum_n w_k(n) e_s,k(n) v'_j(n - l)
+                step[:, 0] = cfg.mu_s
+            else:
+                grad = e_s.T @ v2  # (K, J L_s): sum_n e_s,k(n) v'_j(n - l)
             if self._mask is not None:
                 grad *= self._mask
             if cfg.leak_s:
                 self._s2 *= (1.0 - cfg.leak_s) ** n
-            self._s2 += self.step_size * grad
+            if opened is not None and self.samples + n > cfg.preid_samples and opened.any():
+                # W adapts in this frame (gate open): tracking step, per unit sigma^2 (never per
+                # unit of the faded probe power, which would amplify the residual as e_w -> 0).
+                rows = np.broadcast_to(opened, (self.k,))
+                if cfg.normalize_probe and var > 0:
+                    plain = e_s.T @ v2
+                    if self._mask is not None:
+                        plain *= self._mask
+                    grad[rows] = plain[rows]
+                step[rows, 0] = self.step_size * cfg.track_factor
+            self._s2 += step * grad
         if cfg.decentralized:
             gain = np.einsum('nk,nk->k', e_w, e_w) / (n * cfg.energy_ref ** 2)
             self.gain = np.clip(gain, cfg.gain_min, cfg.gain_max)

@@ -35,6 +35,9 @@ class IdentifierNodeConfig:
                                    hi=100, read_only=True)
     error_w_subscribers: int = param(1, 'subscribers of spid/error_w to wait for', lo=0, hi=100,
                                      read_only=True)
+    estimate_subscribers: int = param(1, 'subscribers of spid/estimate to wait for (the '
+                                      'controller; a recorder then gets every estimate)', lo=0,
+                                      hi=100, read_only=True)
     match_timeout_s: float = param(30.0, 'wall time to wait for the peers before failing [s]',
                                    lo=0.1, hi=3600.0, read_only=True)
     monitor_decimation: int = param(10, 'frames per monitor/* sample', lo=1, hi=1_000_000)
@@ -59,13 +62,17 @@ class IdentifierNode(AvcNode):
         self.pub_probe = self.create_publisher(SignalFrame, 'spid/probe', LOCKSTEP)
         self.pub_error_w = self.create_publisher(SignalFrame, 'spid/error_w', LOCKSTEP)
         self.pub_estimate = self.create_publisher(SecondaryPath, 'spid/estimate', ESTIMATE)
-        self.create_subscription(SignalFrame, 'plant/error', self._on_error, LOCKSTEP)
-        self.create_subscription(SignalFrame, 'anc/control', self._on_control, LOCKSTEP)
-        self.wait_for_peers({
+        sub_e = self.create_subscription(SignalFrame, 'plant/error', self._on_error, LOCKSTEP)
+        sub_c = self.create_subscription(SignalFrame, 'anc/control', self._on_control, LOCKSTEP)
+        self.wait_for_peers({  # both sides of every match (see the controller node)
+            'plant/error publishers': (sub_e.get_publisher_count, 1),
+            'anc/control publishers': (sub_c.get_publisher_count, 1),
             'spid/probe subscribers': (self.pub_probe.get_subscription_count,
                                        cfg.probe_subscribers),
             'spid/error_w subscribers': (self.pub_error_w.get_subscription_count,
-                                         cfg.error_w_subscribers)}, cfg.match_timeout_s,
+                                         cfg.error_w_subscribers),
+            'spid/estimate subscribers': (self.pub_estimate.get_subscription_count,
+                                          cfg.estimate_subscribers)}, cfg.match_timeout_s,
             self._start)
 
     def _on_change(self, name: str, value: Any) -> None:
@@ -94,7 +101,8 @@ class IdentifierNode(AvcNode):
             if v is None:  # cannot happen in lock-step: the probe of k0 was sent by this node
                 self.finish(1, f'no probe was sent for frame {k0}')
                 return
-            out = self.core.update(frames['error'].data, v, frames['control'].data[:, j:])
+            q = np.array(frames['control'].data[:, j:])  # contiguous, as the pipeline's q
+            out = self.core.update(frames['error'].data, v, q)
             self.pub_error_w.publish(encode_frame(np.hstack((out.e_w, out.e_s)), k0, self.fs,
                                                   self._names['error_w']))
             nxt = k0 + self.n

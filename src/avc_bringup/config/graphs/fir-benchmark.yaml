@@ -1,12 +1,14 @@
 # The paper's FIR benchmark (Sec. 4.3, Eq. 18) in lock-step: plant, controller, identifier and
-# driver as four processes. ./avc launch fir-benchmark --duration 2
+# driver as four processes. ./avc launch fir-benchmark --duration 2 [--run method=eriksson ...]
+# The core parameters come from run_config, a RunConfig of the in-process pipeline
+# (avc_bringup.graph_params): for the same fields `./avc simulate` gives bit-identical signals.
 description: FIR benchmark plant (Eq. 18) + modified FxLMS + online S-hat + driver, lock-step
+run_config: {plant: fir-benchmark, frame: 100, duration_s: 2.0}
 nodes:
   - name: plant
     package: gear_plant_sim
     executable: plant_node
     params: [common.yaml, plant.yaml]
-    parameters: {duration_s: 2.0, error_subscribers: 2}
     ends_run: true
   - name: controller
     package: anc_controller

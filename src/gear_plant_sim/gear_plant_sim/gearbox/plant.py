@@ -13,6 +13,7 @@ import numpy as np
 
 from ..plant_core import PlantFrame
 from .fe import FullModel, build_full_model
+from .linear import frf_discrete
 from .linear import secondary_path as _secondary_path
 from .params import GearboxParams
 from .reduction import ReducedModel, reduce_model
@@ -68,6 +69,11 @@ class GearboxPlant:
     :param reference: 'tacho' (cos/sin of h × mesh phase, I = 2 len(harmonics)) or 'accel'
         (s1, s2 delayed by ``reference_delay`` samples, I = 2).
     :param harmonics: mesh harmonics of the tacho reference.
+    :param reference_gain: amplitudes a_h of the tacho harmonics: 'unit' (a_h = 1), 'inverse-s'
+        (a_h = 1/σ_max(S(h f_m)) [N per m/s²], the largest singular value of the linearised
+        2 × 2 error path at h f_m (SPEC §8), re-evaluated at every speed change), or a tuple of
+        fixed amplitudes. A filtered-x LMS then adapts every harmonic at the same rate (the rate
+        of harmonic h scales with a_h² σ²(S)): a per-harmonic step size from the design model.
     :param from_static: initial state (see ``reset``).
     :param R: sub-steps per sample (SPEC §7: 4).
     :param n_tau: switch-time quantisation levels per sub-step (SPEC §7: 16).
@@ -100,6 +106,7 @@ class GearboxPlant:
         noise_std: float = 0.0,
         reference: str = 'tacho',
         harmonics: tuple[int, ...] = (1, 2, 3),
+        reference_gain: str | tuple[float, ...] = 'unit',
         from_static: bool = True,
         R: int = 4,
         n_tau: int = 16,
@@ -118,6 +125,15 @@ class GearboxPlant:
         self.noise_std = float(noise_std)
         self.reference_kind = reference
         self.harmonics = tuple(int(h) for h in harmonics)
+        if isinstance(reference_gain, str):
+            if reference_gain not in ('unit', 'inverse-s'):
+                raise ValueError(f'unknown reference_gain {reference_gain!r}')
+        else:
+            reference_gain = tuple(float(a) for a in reference_gain)
+            if len(reference_gain) != len(self.harmonics):
+                raise ValueError('reference_gain needs one amplitude per harmonic')
+        self.reference_gain = reference_gain
+        self._ref_gains: np.ndarray | None = None
         self.track_disturbance = track_disturbance
         self.psi0 = float(psi0)
         self._rpm0 = float(rpm)
@@ -172,7 +188,9 @@ class GearboxPlant:
         """(n, I) reference of the next frame (tacho: exogenous phase; accel: delayed s1/s2)."""
         if self.reference_kind == 'tacho':
             return tacho_reference(
-                self._phase(self._n * self.R + self.R * np.arange(n)), self.harmonics
+                self._phase(self._n * self.R + self.R * np.arange(n)),
+                self.harmonics,
+                self._ref_gains,
             )
         return self._delayed.get(n)
 
@@ -227,6 +245,7 @@ class GearboxPlant:
         self._anchor_k = 0
         self._fm_h = self.params.mesh_frequency(self._rpm) / (self.fs * self.R)
         self._check_speed()
+        self._update_reference_gains()
         self._rng = np.random.Generator(np.random.PCG64(self.seed))
         self._z = self._initial_state(from_static)
         self._zd = self._z.copy()
@@ -240,6 +259,14 @@ class GearboxPlant:
         self._rpm = float(rpm)
         self._fm_h = self.params.mesh_frequency(self._rpm) / (self.fs * self.R)
         self._check_speed()
+        self._update_reference_gains()
+
+    @property
+    def reference_gains(self) -> np.ndarray:
+        """The current tacho amplitudes a_h (one per harmonic)."""
+        if self._ref_gains is None:
+            return np.ones(len(self.harmonics))
+        return self._ref_gains.copy()
 
     def set_load(self, T_l: float) -> None:
         """Change the load torque from the next frame on (the equilibrium is not recomputed)."""
@@ -248,6 +275,17 @@ class GearboxPlant:
         self.stepper.clear_cache()
 
     # ------------------------------------------------------------------ internals
+    def _update_reference_gains(self) -> None:
+        g = self.reference_gain
+        if isinstance(g, tuple):
+            self._ref_gains = np.asarray(g, dtype=float)
+        elif g == 'inverse-s':
+            f = self.mesh_frequency * np.asarray(self.harmonics, dtype=float)
+            S = frf_discrete(self.core.rm, self.fs, f)[:, 2:4, :]  # (H, K=2, J=2)
+            self._ref_gains = 1.0 / np.linalg.svd(S, compute_uv=False)[:, 0]
+        else:
+            self._ref_gains = None
+
     def _check_speed(self) -> None:
         if not 0.0 <= self._fm_h < self.params.max_phase_step:
             raise ValueError(

@@ -12,14 +12,21 @@ from __future__ import annotations
 import numpy as np
 
 
-def tacho_reference(phase_cycles: np.ndarray, harmonics: tuple[int, ...]) -> np.ndarray:
-    """(n, 2 H) reference [cos(2π h ψ), sin(2π h ψ)] for h in harmonics; ψ in cycles."""
+def tacho_reference(
+    phase_cycles: np.ndarray, harmonics: tuple[int, ...], gains: np.ndarray | None = None
+) -> np.ndarray:
+    """(n, 2 H) reference a_h [cos(2π h ψ), sin(2π h ψ)] for h in harmonics; ψ in cycles.
+
+    ``gains`` are the amplitudes a_h (default 1). With a filtered-x LMS the adaptation rate of
+    harmonic h scales with a_h², so a_h sets a per-harmonic step size.
+    """
     frac = phase_cycles - np.floor(phase_cycles)
     out = np.empty((len(phase_cycles), 2 * len(harmonics)))
     for j, h in enumerate(harmonics):
         arg = 2.0 * np.pi * ((h * frac) % 1.0)
-        out[:, 2 * j] = np.cos(arg)
-        out[:, 2 * j + 1] = np.sin(arg)
+        a = 1.0 if gains is None else float(gains[j])
+        out[:, 2 * j] = a * np.cos(arg)
+        out[:, 2 * j + 1] = a * np.sin(arg)
     return out
 
 

@@ -1,0 +1,124 @@
+"""Run configurations of the project for the gearbox plant (SPEC.md), pure Python (no rclpy).
+
+``gearbox_run_config(**overrides)`` is the gearbox control configuration (docs: the gearbox
+control section; bench/gearbox_control.py; test/test_gearbox_closed_loop.py):
+
+* operating point 500 rpm, T_l = 5 N m, sensor noise sigma_n = 0.002 m/s^2 (SPEC §5), 2 actuators
+  x 2 error sensors (s3, s4), fs = 10 kHz;
+* reference: the tachometer-synthesised cos/sin of the first three mesh harmonics (SPEC §8: the
+  accelerometer references are contaminated by the control), with the per-harmonic amplitudes
+  a_h = 1/sigma_max(S(h f_m)) ('inverse-s', re-evaluated at every speed change). The FxLMS rate
+  of harmonic h scales with a_h^2 |S(h f_m)|^2, and |S| spans 5e-3 (f_m at 500 rpm) to 1.2
+  (3 f_m at 1000 rpm) m/s^2/N: with unit amplitudes one mu_w cannot be both stable at the
+  strong lines and fast at the weak ones;
+* frame N = 150 samples: 3.5 / 7 mesh periods at 500 / 1000 rpm. Over whole periods the block
+  gradient of harmonic h is free of the products with the other mesh harmonics, among them
+  the uncontrolled 12 f_m line (1.1 m/s^2 at 500 rpm, 800x the f_m line), which with short
+  frames jitters W and drives the actuators into the 200 N limit;
+* L_s = 128 taps (SPEC §8: >= 128 for Re eig(S_hat^H S) > 0 at every harmonic), L_w = L_q = 1
+  (a cos/sin pair per harmonic is a complex gain);
+* mu_w = 0.018: per-frame gain mu_w N / 2 = 1.35 on the strongest direction of every harmonic
+  (unstable above ~1.6). The 2 x 2 paths have an eigenvalue spread of sigma_max^2/sigma_min^2
+  up to 43 at 466.7 Hz and 1400 Hz, and that weak direction sets the re-convergence time after
+  a speed step (about 1.4 s to 20 dB at 1000 rpm);
+* identification ('modified', 'eriksson'): probe variance 10 N^2 (3.2 N rms) during a 1 s
+  pre-identification (constant probe, no control), then the energy-weighted probe
+  g = e_w^2 / e_ref^2 with e_ref = 100 m/s^2. e_w is dominated by the uncontrolled 12 f_m line
+  (about 1 m/s^2) and does not fall with control, so Eq. 19 cannot fade the probe on this
+  plant; g ~ 1e-4 keeps the probe (~3e-4 N) out of the error and in effect freezes S_hat after
+  the pre-identification (with e_ref = 10, g ~ 0.01, S_hat drifts at f_m, where |S| is 100x
+  below its broadband level, and W diverges within 1.5 s). mu_s = 0.02. Identification gate and
+  watchdog off (in the controller and in the identifier's mirror): the gate ratio
+  P(e_s) < 0.02 P(S_hat v') cannot be met while e_s carries the uncontrolled harmonics.
+  normalize_probe off (see gearbox_run_config). Q: the controller defaults of 'modified'
+  (LS Q with the control term S_hat * y); an NLMS Q ('modified-plain') diverges here, its rate
+  on the weak-amplitude harmonics being (a_h / a_1)^2 ~ 1e-2 of the strongest.
+
+``GEARBOX_REFERENCE_METHOD`` ('fxlms-true-s': S_hat = the plant's linearised secondary path) is the
+reference result: ``gearbox_run_config(method=GEARBOX_REFERENCE_METHOD)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from avc_bringup.pipeline import RunConfig
+
+#: The reference result: standard FxLMS with the true (linearised) secondary path.
+GEARBOX_REFERENCE_METHOD = 'fxlms-true-s'
+#: Operating point and plant options (GearboxPlant keyword arguments).
+GEARBOX_RPM = 500.0
+GEARBOX_NOISE_STD = 0.002  # m/s^2, SPEC §5
+GEARBOX_HARMONICS = (1, 2, 3)
+GEARBOX_FRAME = 150
+GEARBOX_TAPS_S = 128
+GEARBOX_MU_W = 0.018
+GEARBOX_PREID_S = 1.0
+GEARBOX_PROBE_VARIANCE = 10.0  # N^2, during pre-identification (constant probe)
+GEARBOX_MU_S = 0.02
+GEARBOX_ENERGY_REF = 100.0  # m/s^2 (Eq. 19 gain g = e_w^2 / e_ref^2 during control)
+
+
+def gearbox_plant_options(**overrides: Any) -> dict[str, Any]:
+    """GearboxPlant options of the project configuration (``overrides`` win)."""
+    opts: dict[str, Any] = {'rpm': GEARBOX_RPM, 'noise_std': GEARBOX_NOISE_STD,
+                            'reference': 'tacho', 'harmonics': GEARBOX_HARMONICS,
+                            'reference_gain': 'inverse-s'}
+    opts.update(overrides)
+    return opts
+
+
+def gearbox_run_config(**overrides: Any) -> RunConfig:
+    """The project's gearbox run (module docstring); keyword ``overrides`` replace RunConfig
+    fields. ``plant_options`` / ``controller_options`` / ``identifier_options`` given here are
+    merged into the preset's dicts rather than replacing them.
+
+    For the method 'fxlms-true-s' there is no probe, so the pre-identification is dropped
+    unless ``preid_s`` is given.
+    """
+    method = overrides.get('method', 'modified')
+    online = method != GEARBOX_REFERENCE_METHOD
+    controller = {'gate': False, 'watchdog_factor': 0.0}
+    # the identifier mirrors the controller's gate and watchdog: both off (module docstring).
+    # S_hat step per unit of the nominal probe variance (normalize_probe off): normalising by the
+    # actual probe power (g^2 sigma^2, g ~ 1e-4 here) multiplies the step by up to 1/probe_floor
+    # and S_hat, then W, diverge within 0.3 s.
+    identifier = {'energy_ref': GEARBOX_ENERGY_REF, 'gate': False, 'watchdog_factor': 0.0,
+                  'normalize_probe': False}
+    plant = gearbox_plant_options()
+    plant.update(overrides.pop('plant_options', {}) or {})
+    controller.update(overrides.pop('controller_options', {}) or {})
+    identifier.update(overrides.pop('identifier_options', {}) or {})
+    cfg = RunConfig(plant='gearbox', method=method, fs=10_000.0, frame=GEARBOX_FRAME,
+                    duration_s=2.0, preid_s=GEARBOX_PREID_S if online else 0.0, seed=0,
+                    taps=GEARBOX_TAPS_S, taps_w=1, taps_q=1, mu_w=GEARBOX_MU_W,
+                    mu_s=GEARBOX_MU_S, probe_variance=GEARBOX_PROBE_VARIANCE,
+                    plant_options=plant, controller_options=controller,
+                    identifier_options=identifier)
+    return dataclasses.replace(cfg, **overrides) if overrides else cfg
+
+
+def mesh_frequency_track(config: RunConfig, n: int, teeth: int = 28) -> list[float]:
+    """Mesh frequency [Hz] per control sample (0 .. n-1) of ``config``, from its speed steps.
+
+    The pipeline applies a step at the first frame boundary at or after its time (counted from
+    the start of control), so the track changes there.
+    """
+    rpm0 = float(config.plant_options.get('rpm', GEARBOX_RPM))
+    n_pre, frame = config.preid_samples, config.frame
+    steps = sorted((-(-(n_pre + round(t * config.fs)) // frame) * frame - n_pre, rpm)
+                   for t, rpm in config.speed_steps)
+    out = []
+    rpm = rpm0
+    k = 0
+    for i in range(n):
+        while k < len(steps) and steps[k][0] <= i:
+            rpm = steps[k][1]
+            k += 1
+        out.append(teeth * rpm / 60.0)
+    return out
+
+
+__all__ = ['GEARBOX_REFERENCE_METHOD', 'gearbox_plant_options', 'gearbox_run_config',
+           'mesh_frequency_track']

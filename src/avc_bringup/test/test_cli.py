@@ -1,0 +1,43 @@
+"""Tests of the command line: dispatch, `simulate` output and its refusal of bad options."""
+
+import json
+
+import pytest
+
+from avc_bringup import cli, simulate
+
+
+def test_help_lists_every_command(capsys):
+    assert cli.main(['help']) == 0
+    out = capsys.readouterr().out
+    for name in cli.SUBCOMMANDS:
+        assert name in out
+    assert cli.main(['no-such-command']) == 2
+
+
+def test_simulate_writes_the_figures_and_parameters(tmp_path, capsys):
+    path = tmp_path / 'run.json'
+    rc = simulate.main(['--method', 'fxlms-true-s', '--duration', '0.2', '--frame', '10',
+                        '--json', str(path), '--no-progress'])
+    assert rc == 0
+    table = capsys.readouterr().out
+    assert 'attenuation (last 20 %)' in table
+    data = json.loads(path.read_text())
+    for key in ('attenuation_db', 'time_to_20db_s', 'delta_s_db', 'diverged', 'params'):
+        assert key in data
+    assert data['params']['method'] == 'fxlms-true-s'
+    assert data['attenuation_db'] < -40.0
+    assert data['diverged'] is False
+
+
+@pytest.mark.parametrize(('args', 'message'), [
+    (['--method', 'nope'], "invalid choice: 'nope'"),
+    (['--frame', '0'], 'frame must be in [1, 10000]'),
+    (['--harmonic', 'two'], '--harmonic takes ORDER:REL'),
+    (['--probe-variance', '-1'], "'probe_variance' = -1.0 is outside"),
+])
+def test_simulate_refuses_bad_options_with_a_message(args, message, capsys):
+    with pytest.raises(SystemExit) as exc:
+        simulate.main([*args, '--no-progress'])
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
