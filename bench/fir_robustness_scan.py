@@ -20,7 +20,6 @@ At most two worker processes (--jobs).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import pathlib
@@ -37,8 +36,9 @@ for pkg in ('avc_common', 'anc_controller', 'secondary_path_id', 'gear_plant_sim
         sys.path.insert(0, path)
 
 import numpy as np  # noqa: E402
+
 from avc_bringup import metrics  # noqa: E402
-from avc_bringup.pipeline import RunConfig, build_cores, run  # noqa: E402
+from avc_bringup.pipeline import RunConfig, run  # noqa: E402
 
 SCENARIOS = {
     'base': {},

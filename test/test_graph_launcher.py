@@ -105,15 +105,17 @@ def test_free_running_plant_graph_completes_and_counts_misses(ros, ros_env, tmp_
     node.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 10)
     node.create_subscription(Float64, 'monitor/missed_frames', misses.append, 10)
     handle = start_graph('plant-only', domain_id=int(ros_env['ROS_DOMAIN_ID']),
-                         log_dir=tmp_path / 'logs', duration=2.0,
+                         log_dir=tmp_path / 'logs', duration=4.0,
                          sets=['plant.mode=free', 'plant.frame_size=100', *PEERLESS])
     try:
-        ros.spin_until(lambda: handle.poll() is not None, 30, 'the free-running plant')
+        # 4 s of wall time: /diagnostics comes once per second, and discovery of the watching
+        # node can take a second or more on a loaded machine.
+        ros.spin_until(lambda: handle.poll() is not None, 40, 'the free-running plant')
     finally:
         handle.stop()
     assert handle.result == 0, (tmp_path / 'logs' / 'plant.log').read_text()
     log = (tmp_path / 'logs' / 'plant.log').read_text()
-    assert 'run complete: 200 frames' in log and '200 missed' in log
+    assert 'run complete: 400 frames' in log and '400 missed' in log
     assert misses and misses[-1].data > 0, (len(diags), node.get_topic_names_and_types())
     values = {kv.key: kv.value for a in diags for s in a.status for kv in s.values}
     assert int(values['missed_frames']) > 0

@@ -19,8 +19,10 @@ def test_recorded_bag_opens_and_holds_every_published_message(ros_env, tmp_path)
     from rosbags.rosbag2 import Reader
 
     from avc_bringup.recorder import typestore_for
-    run = RunConfig(frame=100, method='modified', duration_s=0.3, seed=2)
-    frames = 30
+    # 1 s of signal: a few seconds of wall time, so that the once-a-second /diagnostics of the
+    # nodes reach the recorder even when discovery of that topic is slow on a loaded machine
+    run = RunConfig(frame=100, method='modified', duration_s=1.0, seed=2)
+    frames = 100
     result = run_graph(run, domain_id=int(ros_env['ROS_DOMAIN_ID']), record_dir=tmp_path / 'rec')
     bag = result.bag
     assert bag is not None and (bag / 'metadata.yaml').is_file()

@@ -16,7 +16,9 @@ Mapping (DESIGN.md §4):
   other FirBenchmarkConfig field that differs from its default, and the plant seed (a uint64,
   wider than a ROS integer parameter) in ``plant_options``; ``duration_s`` covers
   pre-identification + control (gearbox: the pipeline's plant options with the disturbance
-  twin, and the seed; ``speed_steps`` are not supported by the graph);
+  twin, and the seed); ``speed_steps`` (times from the start of control) become the plant's
+  ``speed_steps`` parameter, in simulated time from sample 0 (pre-identification included) and
+  on the same sample as the pipeline's;
 * controller: every ControllerConfig field (``adapt_after`` = the pre-identification samples),
   ``s_hat_taps``; for 'fxlms-true-s' ``fixed_s_hat`` = the plant's true S (the controller then
   ignores the identifier's estimate, as the pipeline does);
@@ -89,9 +91,9 @@ def check_run(run: RunConfig) -> None:
         raise GraphParamsError(f'no graph for plant {run.plant!r}; one of {", ".join(GRAPHS)}')
     if run.frame > 1000:
         raise GraphParamsError(f'frame must be <= 1000 samples in the graph, got {run.frame}')
-    if run.speed_steps:
-        raise GraphParamsError('speed_steps are not supported by the graph (the plant node has '
-                               'no speed schedule); use the in-process pipeline')
+    if run.speed_steps and run.plant != 'gearbox':
+        raise GraphParamsError(f'speed_steps need a plant with a shaft speed (gearbox), not '
+                               f'{run.plant!r}')
     total = total_samples(run)
     if total % run.frame:
         raise GraphParamsError(
@@ -115,6 +117,14 @@ def plant_options(run: RunConfig) -> dict[str, Any]:
     return opts
 
 
+def speed_steps_text(run: RunConfig) -> str:
+    """The plant node's ``speed_steps``: [[time_s, rpm], ...] from sample 0 of the run, each time
+    (n_pre + round(t fs)) / fs, so the node's round(time_s fs) is the pipeline's step sample."""
+    steps = [[(run.preid_samples + round(t * run.fs)) / run.fs, float(rpm)]
+             for t, rpm in run.speed_steps]
+    return yaml.safe_dump(steps, default_flow_style=True, width=10**9).strip() if steps else ''
+
+
 def node_parameters(run: RunConfig, extra_subscribers: int = 0) -> dict[str, dict[str, Any]]:
     """Every node's parameters for ``run`` (inline values: they override the params files).
 
@@ -135,6 +145,8 @@ def node_parameters(run: RunConfig, extra_subscribers: int = 0) -> dict[str, dic
         'plant_options': plant_options(run),
         'reference_subscribers': 1 + x, 'error_subscribers': 2 + x,
         'disturbance_subscribers': x, 'drive_publishers': 1}
+    if run.speed_steps:
+        out['plant']['speed_steps'] = speed_steps_text(run)
     ctl = {**common, 'num_references': i, 'num_actuators': j, 'num_errors': k,
            's_hat_taps': run.taps, 'control_subscribers': 2 + x,
            **_ros_fields(run.controller_config())}
@@ -182,4 +194,5 @@ def graph_for_run(run: RunConfig, extra_subscribers: int = 0, graph: str | None 
 
 
 __all__ = ['GraphParamsError', 'check_run', 'fixed_s_hat_text', 'graph_for_run',
-           'launcher_sets', 'node_parameters', 'plant_options', 'total_samples']
+           'launcher_sets', 'node_parameters', 'plant_options', 'speed_steps_text',
+           'total_samples']

@@ -17,6 +17,8 @@ A graph description is a YAML file (``config/graphs/<name>.yaml`` of this packag
                                    # nodes' core parameters are then derived from it exactly as
                                    # the in-process pipeline's (avc_bringup.graph_params);
                                    # --run FIELD=VALUE changes a field
+    # or run_config: {preset: gearbox, ...}: avc_bringup.presets.gearbox_run_config(...) with
+    # the other fields as its overrides (config/graphs/gearbox.yaml)
 
 Each node is started by its *installed* executable, resolved as ``ros2 run`` does
 (``get_package_prefix(pkg)/lib/<pkg>/<exe>``), with ``--ros-args``; its stdout and stderr go to
@@ -221,6 +223,16 @@ def _parse_assignment(item: str, what: str) -> tuple[str, Any]:
     return key.strip(), value
 
 
+def _gearbox_preset(**fields: Any) -> Any:
+    from avc_bringup.presets import gearbox_run_config
+    return gearbox_run_config(**fields)
+
+
+#: ``run_config: {preset: NAME, ...}``: a RunConfig factory of avc_bringup.presets; the other
+#: fields of the run_config (and --run) are its keyword overrides.
+RUN_PRESETS = {'gearbox': _gearbox_preset}
+
+
 def apply_run_config(graph: Graph, runs: Iterable[str] = (),
                      duration: float | None = None) -> None:
     """Derive the nodes' core parameters from the graph's ``run_config`` (+ ``--run`` fields).
@@ -245,14 +257,19 @@ def apply_run_config(graph: Graph, runs: Iterable[str] = (),
         fields[key] = value
     if duration is not None:
         fields['duration_s'] = float(duration)
-    if isinstance(fields.get('harmonics'), list):
-        fields['harmonics'] = tuple(tuple(h) for h in fields['harmonics'])
+    for name in ('harmonics', 'speed_steps'):
+        if isinstance(fields.get(name), list):
+            fields[name] = tuple(tuple(h) for h in fields[name])
+    preset = fields.pop('preset', None)
+    if preset not in (None, *RUN_PRESETS):
+        raise GraphError(f'run_config: unknown preset {preset!r}; one of {sorted(RUN_PRESETS)}')
     known = {f.name for f in dataclasses.fields(RunConfig)}
     unknown = sorted(set(fields) - known)
     if unknown:
         raise GraphError(f'run_config: unknown field(s) {unknown}; known: {sorted(known)}')
     try:
-        params = node_parameters(RunConfig(**fields))
+        run = RUN_PRESETS[preset](**fields) if preset else RunConfig(**fields)
+        params = node_parameters(run)
     except (TypeError, ValueError) as err:
         raise GraphError(f'run_config: {err}') from None
     for node, values in params.items():
@@ -546,12 +563,16 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--set', dest='sets', action='append', default=[], metavar='NODE.PARAM=VALUE',
                    help='parameter override (repeatable); NODE may be * for every node')
     p.add_argument('--run', dest='runs', action='append', default=[], metavar='FIELD=VALUE',
-                   help='RunConfig field of a graph with a run_config (fir-benchmark), e.g. '
+                   help='RunConfig field of a graph with a run_config (fir-benchmark, gearbox), '
+                   'e.g. '
                    'method=eriksson, frame=10, seed=3, preid_s=0.5: the nodes then get the '
                    'parameters ./avc simulate uses (repeatable; --set applies after)')
     p.add_argument('--log-dir', default=None, help='directory for the per-node log files')
     p.add_argument('--timeout', type=float, default=None,
                    help='wall-clock limit [s]: stop the graph and fail when it is exceeded')
+    p.add_argument('--record', nargs='?', const='', default=None, metavar='NAME',
+                   help='record every topic, /clock, /diagnostics and the run parameters to '
+                   'bags/NAME/ (default NAME: GRAPH-<time>); see avc_bringup.bag_cli')
     p.add_argument('--print', dest='print_only', action='store_true',
                    help='print the node commands and exit')
     p.add_argument('--list', action='store_true', help='list the available graphs')
@@ -576,6 +597,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.list or not args.graph:
         print('\n'.join(list_graphs()) or '(no graphs)')
         return 0 if args.list else 2
+    recording = None
     try:
         graph = load_graph(args.graph)
         apply_overrides(graph, args.sets, args.duration, args.runs)
@@ -583,8 +605,22 @@ def main(argv: Sequence[str] | None = None) -> int:
             for spec in graph.nodes:
                 print(' '.join(node_command(spec, graph.namespace)))
             return 0
-        handle = start_graph(graph, args.domain_id, args.log_dir)
-    except GraphError as err:
+        domain = default_domain_id() if args.domain_id is None else args.domain_id
+        if args.record is not None:  # hook: avc_bringup.bag_cli starts the recorder process
+            from avc_bringup import bag_cli
+            log_dir = Path(args.log_dir or Path(os.environ.get('AVC_ROOT', '.')) / 'log' / 'launch'
+                           / f'{graph.name}-{time.strftime("%Y%m%d-%H%M%S")}')
+            args.log_dir = str(log_dir)
+            recording = bag_cli.start_recording(
+                graph, args.record or None, domain, log_dir,
+                bag_cli.run_fields_for(args.graph, args.runs, args.duration))
+            if not recording.wait_ready():
+                raise GraphError(f'the recorder did not start (log: {recording.log_path})')
+            say(f'recording to {recording.bag}')
+        handle = start_graph(graph, domain, args.log_dir)
+    except (GraphError, FileExistsError) as err:
+        if recording is not None:
+            recording.stop()
         say(f'error: {err}')
         return 2
     say(f'graph {graph.name!r}: {len(handle.processes)} nodes, ROS_DOMAIN_ID={handle.domain_id}, '
@@ -611,6 +647,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        if recording is not None:
+            say(f'recorder: exit {recording.stop()}, bag {recording.bag}')
     status = handle.result if handle.result is not None else 1
     for name, rc in handle.returncodes().items():
         say(f'  {name}: exit {rc}' + (' (killed)' if name in handle.killed else ''))

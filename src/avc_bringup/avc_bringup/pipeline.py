@@ -30,8 +30,8 @@ import numpy as np
 from actuator_driver.drive import DriveConfig, DriveCore
 from anc_controller.fxlms import AdaptiveController, ControllerConfig
 from avc_bringup import metrics
-from gear_plant_sim.fir_benchmark import S_EQ18, FirBenchmarkConfig, FirBenchmarkPlant
 from gear_plant_sim.factory import make_plant
+from gear_plant_sim.fir_benchmark import S_EQ18, FirBenchmarkConfig, FirBenchmarkPlant
 from gear_plant_sim.plant_core import Plant
 from secondary_path_id.identifier import IdentifierConfig, OnlineIdentifier, delta_s_db
 
@@ -95,17 +95,18 @@ class RunConfig:
         if not self.duration_s > 0 or self.preid_s < 0:
             raise ValueError('duration_s must be > 0 and preid_s >= 0 [s]')
         if self.change not in PATH_CHANGES:
-            raise ValueError(f'change must be one of {", ".join(PATH_CHANGES)}, got {self.change!r}')
+            raise ValueError(f'change must be one of {", ".join(PATH_CHANGES)}, '
+                             f'got {self.change!r}')
 
     @property
     def preid_samples(self) -> int:
         """Samples of offline pre-identification before control starts."""
-        return int(round(self.preid_s * self.fs))
+        return round(self.preid_s * self.fs)
 
     @property
     def control_samples(self) -> int:
         """Samples of the control phase (the metrics cover these)."""
-        return int(round(self.duration_s * self.fs))
+        return round(self.duration_s * self.fs)
 
     def seeds(self) -> tuple[int, int]:
         """(plant seed, probe seed), derived from ``seed`` (graph and pipeline use the same)."""
@@ -155,7 +156,7 @@ class RunConfig:
                                  meas_noise_std=self.meas_noise_std, seed=self.seeds()[0],
                                  **self.plant_options)
         if self.change_at_s is not None:
-            cfg.change_at = self.preid_samples + int(round(self.change_at_s * self.fs))
+            cfg.change_at = self.preid_samples + round(self.change_at_s * self.fs)
             cfg.secondary_after = PATH_CHANGES[self.change](np.asarray(cfg.secondary))
         return cfg
 
@@ -276,7 +277,7 @@ def run(config: RunConfig, *, snapshots_s: Sequence[float] = (), progress: bool 
     speed_at = sorted((n_pre + round(t * config.fs), rpm) for t, rpm in config.speed_steps)
     if speed_at and not hasattr(plant, 'set_speed'):
         raise ValueError(f'plant {config.plant!r} has no shaft speed to step')
-    snap_at = sorted((n_pre + int(round(t * config.fs)), t) for t in snapshots_s)
+    snap_at = sorted((n_pre + round(t * config.fs), t) for t in snapshots_s)
     snapshots: dict[float, np.ndarray] = {}
     use_estimate = config.method != 'fxlms-true-s'
     show = progress if progress is not None else (sys.stderr.isatty() and total > 50_000)

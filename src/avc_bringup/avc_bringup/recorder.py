@@ -17,12 +17,23 @@ the run parameters as the bag's custom metadata (``avc/<key>``: JSON)::
     ...spin...
     write_bag(Path('run1/bag'), rec.messages, rec.topics, metadata={'run': {...}})
 
+Streaming (``./avc launch GRAPH --record``, ``./avc bag record``): with ``stream=BagStream(...)``
+every message is written to the bag as it arrives (log time = the header stamp of the
+project's frames and estimates, parsed from the CDR bytes; a Clock's time; for every other
+message, /diagnostics and /rosout included, whose stamps are the nodes' wall clocks, the last
+/clock), in MCAP chunks of at most :data:`CHUNK_BYTES` that are closed and flushed to
+the file at once (and at least every :data:`CHUNK_SECONDS` of wall time), so a recorder killed
+with SIGKILL leaves every complete chunk readable (:func:`recover_bag` rewrites such a bag);
+``keep=False`` then keeps nothing in memory. The run parameters are also written at the start,
+as ``avc_metadata.json`` next to the MCAP file (they survive a SIGKILL).
+
 ``ros2 bag info run1/bag`` and ``rosbags``/``mcap`` readers open it.
 """
 
 from __future__ import annotations
 
 import json
+import struct
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -32,6 +43,16 @@ from typing import Any
 DEPTH = 1000
 #: Interface packages whose .msg files are registered in the bag's type store.
 OWN_INTERFACES = ('avc_interfaces',)
+#: Streaming: an MCAP chunk is closed (and flushed to the file) once it holds this many bytes.
+CHUNK_BYTES = 64 * 1024
+#: Streaming: ... or once it is this old [s of wall time] (a slow stream is not held back).
+CHUNK_SECONDS = 0.5
+#: Topics of every graph that a discovering recorder subscribes from the start (reliable, as
+#: their publishers in avc_common.node_base and the plant node).
+GRAPH_TOPICS = {'/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
+                '/clock': 'rosgraph_msgs/msg/Clock'}
+#: Sidecar file of a streamed bag with the run parameters (written at the start).
+SIDECAR = 'avc_metadata.json'
 
 
 class Recorder:
@@ -45,9 +66,15 @@ class Recorder:
 
     def __init__(self, context: Any, topics: Mapping[str, str] | None = None,
                  discover: bool = True, name: str = 'recorder',
-                 discover_period: float = 0.2) -> None:
+                 discover_period: float = 0.2, stream: BagStream | None = None,
+                 keep: bool = True) -> None:
+        """:param stream: also write every message to this bag as it arrives.
+        :param keep: keep the messages in memory (``messages``); only counted if False."""
         from rclpy.node import Node
         self.node = Node(name, context=context, start_parameter_services=False)
+        self.stream = stream
+        self.keep = keep
+        self.counts: dict[str, int] = {}
         self._namespace = self.node.get_namespace()
         self.topics: dict[str, str] = {}
         self.messages: dict[str, list[tuple[int, bytes]]] = {}
@@ -55,6 +82,11 @@ class Recorder:
         self._subs: dict[str, Any] = {}
         for topic, type_name in (topics or {}).items():
             self.add_topic(topic, type_name)
+        if discover:
+            # Every graph has these; subscribed now rather than when polling finds them, so that
+            # the first /diagnostics (once a second, and at a node's end) are not missed.
+            for topic, type_name in GRAPH_TOPICS.items():
+                self.add_topic(topic, type_name)
         self._timer = (self.node.create_timer(discover_period, self.discover) if discover
                        else None)
 
@@ -77,12 +109,23 @@ class Recorder:
                              durability=DurabilityPolicy.TRANSIENT_LOCAL if durable
                              else DurabilityPolicy.VOLATILE)
         store: list[tuple[int, bytes]] = []
+        cls = get_message(type_name)
         self.topics[full] = type_name
         self.messages[full] = store
         self.qos[full] = qos
-        self._subs[full] = self.node.create_subscription(
-            get_message(type_name), full, lambda raw: store.append((time.time_ns(), raw)), qos,
-            raw=True)
+        self.counts[full] = 0
+        stream, keep, counts = self.stream, self.keep, self.counts
+        if stream is not None:
+            stream.add_topic(full, type_name, qos)
+
+        def on_message(raw: bytes) -> None:
+            counts[full] += 1
+            if keep:
+                store.append((time.time_ns(), raw))
+            if stream is not None:
+                stream.write(full, raw)
+
+        self._subs[full] = self.node.create_subscription(cls, full, on_message, qos, raw=True)
 
     def discover(self) -> None:
         """Subscribe the topics that appeared in the graph since the last call."""
@@ -109,7 +152,7 @@ class Recorder:
 
     def count(self, topic: str) -> int:
         """Messages received on ``topic`` so far."""
-        return len(self.messages.get(self._resolve(topic), ()))
+        return self.counts.get(self._resolve(topic), 0)
 
     def raw(self, topic: str) -> list[tuple[int, bytes]]:
         """(receive time [ns], serialized message) of ``topic`` in arrival order."""
@@ -228,6 +271,211 @@ def write_bag(path: str | Path, messages: Mapping[str, list[tuple[int, bytes]]],
     return path
 
 
+def stamp_kind(store: Any, type_name: str) -> str:
+    """How the log time of a ``type_name`` message is found: 'header' (its first field is a
+    std_msgs/Header), 'time' (first field a builtin_interfaces/Time, e.g. Clock) or 'clock'
+    (neither: the last /clock)."""
+    fields = store.types[type_name].__dataclass_fields__
+    first = next(iter(fields.values()), None)
+    if first is None:
+        return 'clock'
+    kind = str(getattr(first, 'type', ''))
+    if first.name == 'header' or 'Header' in kind:
+        return 'header'
+    if 'builtin_interfaces__msg__Time' in kind or kind.endswith('Time'):
+        return 'time'
+    return 'clock'
+
+
+def cdr_stamp_ns(raw: bytes | memoryview) -> int:
+    """The leading builtin_interfaces/Time of a CDR message (after the 4-byte encapsulation
+    header) in ns: a Header's stamp, a Clock's clock."""
+    little = raw[1] == 1  # encapsulation id 0x0001: CDR little endian
+    sec, nanosec = struct.unpack_from('<iI' if little else '>iI', raw, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+class BagStream:
+    """A rosbag2 bag (MCAP, format 9) written message by message, crash-tolerant.
+
+    Every message is written when it arrives (log time: header stamp, a Clock's time or the
+    last /clock); chunks are closed and flushed every :data:`CHUNK_BYTES` or
+    :data:`CHUNK_SECONDS` (checked on each write and by :meth:`tick`). ``metadata`` goes to
+    the bag's custom data (``avc/<key>``: JSON) at :meth:`close` and to ``avc_metadata.json``
+    at once.
+
+    Relies on rosbags 0.11.9's McapWriter (``chunk``, ``close_chunk``, ``bio``) to close chunks
+    early; rosbags' own chunk size is 1 MiB.
+    """
+
+    def __init__(self, path: str | Path, metadata: Mapping[str, Any] | None = None,
+                 chunk_bytes: int = CHUNK_BYTES, chunk_seconds: float = CHUNK_SECONDS) -> None:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        self.path = Path(path)
+        if self.path.exists():
+            raise FileExistsError(f'bag {self.path} exists already (choose another name)')
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.metadata = dict(metadata or {})
+        self.chunk_bytes, self.chunk_seconds = int(chunk_bytes), float(chunk_seconds)
+        self.writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self.writer.open()
+        self._write_sidecar()
+        # every type the graph uses, registered now: nothing slow in a subscription callback
+        self.store = typestore_for({'avc_interfaces/msg/SignalFrame'})
+        self.conns: dict[str, Any] = {}
+        self.kind: dict[str, str] = {}
+        self.counts: dict[str, int] = {}
+        self.last_clock = 0
+        self._chunk_t0: float | None = None
+        self.closed = False
+
+    def _write_sidecar(self) -> None:
+        (self.path / SIDECAR).write_text(json.dumps(self.metadata, default=str, indent=1))
+
+    def add_topic(self, topic: str, type_name: str, qos: Any = None) -> None:
+        """Add a connection (its schema and channel go into the current chunk)."""
+        if topic in self.conns:
+            return
+        if type_name not in self.store.types:
+            self.store = typestore_for({type_name})
+        offered = [_qos_of(qos)] if qos is not None else []
+        self.conns[topic] = self.writer.add_connection(topic, type_name, typestore=self.store,
+                                                       offered_qos_profiles=offered)
+        self.kind[topic] = stamp_kind(self.store, type_name)
+        self.counts[topic] = 0
+
+    def write(self, topic: str, raw: bytes) -> None:
+        """Write one serialized message of an added topic."""
+        kind = self.kind[topic]
+        msgtype = self.conns[topic].msgtype
+        if not (msgtype.startswith('avc_interfaces/') or msgtype == 'rosgraph_msgs/msg/Clock'):
+            kind = 'clock'  # /diagnostics, /rosout, ...: stamped with the nodes' wall clocks
+        if kind == 'clock':
+            log_time = self.last_clock
+        else:
+            try:
+                log_time = max(cdr_stamp_ns(raw), 0)
+            except (struct.error, IndexError):
+                log_time = self.last_clock
+            if self.conns[topic].msgtype == 'rosgraph_msgs/msg/Clock':
+                self.last_clock = log_time
+        self.writer.write(self.conns[topic], log_time, raw)
+        self.counts[topic] += 1
+        if self._chunk_t0 is None:
+            self._chunk_t0 = time.monotonic()
+        self.tick()
+
+    def tick(self) -> None:
+        """Close and flush the pending chunk if it is big or old enough."""
+        storage = self.writer.storage
+        if storage is None or self._chunk_t0 is None:
+            return
+        size = storage.chunk.bio.tell()
+        if size and (size >= self.chunk_bytes
+                     or time.monotonic() - self._chunk_t0 >= self.chunk_seconds):
+            self.flush()
+
+    def flush(self) -> None:
+        """Close the pending chunk and flush the file (what is written survives a SIGKILL)."""
+        storage = self.writer.storage
+        if storage is not None and storage.chunk.bio.tell():
+            storage.close_chunk()
+            storage.bio.flush()
+        self._chunk_t0 = None
+
+    def close(self, metadata: Mapping[str, Any] | None = None) -> Path:
+        """Finish the bag (summary, metadata.yaml) with ``metadata`` added to the custom data."""
+        if self.closed:
+            return self.path
+        self.metadata.update(metadata or {})
+        for key, value in self.metadata.items():
+            self.writer.set_custom_data(f'avc/{key}', json.dumps(value, default=str))
+        self._write_sidecar()
+        self.writer.close()
+        self.closed = True
+        return self.path
+
+
+def recover_bag(path: str | Path, out: str | Path | None = None) -> tuple[Path, dict[str, int]]:
+    """Rewrite a bag whose recorder was killed (no metadata.yaml, MCAP without summary).
+
+    Reads the MCAP file record by record up to the first truncated one: every message of every
+    complete chunk is kept. The run parameters come from ``avc_metadata.json``.
+
+    :param path: the killed bag's directory.
+    :param out: the new bag (default: ``<path>-recovered``).
+    :return: (new bag, messages per topic).
+    :raises BagError: when there is no MCAP file or nothing could be read.
+    """
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Chunk, Message, Schema
+    from mcap.stream_reader import StreamReader
+    path = Path(path)
+    files = sorted(path.glob('*.mcap'))
+    if not files:
+        raise BagError(f'{path}: no .mcap file to recover')
+    out = Path(out) if out is not None else path.with_name(path.name + '-recovered')
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}
+    messages: list[tuple[int, int, bytes]] = []
+    with open(files[0], 'rb') as f:
+        reader = StreamReader(f, skip_magic=False, emit_chunks=False)
+        try:
+            for rec in reader.records:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec.name
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ''))
+                elif isinstance(rec, Message):
+                    messages.append((rec.channel_id, rec.log_time, bytes(rec.data)))
+                elif isinstance(rec, Chunk):  # pragma: no cover (chunks are expanded)
+                    continue
+        except (McapError, EOFError, ValueError, OSError, struct.error):
+            pass  # the truncated end: everything before it is kept
+    if not messages:
+        raise BagError(f'{path}: no complete MCAP chunk could be read')
+    meta: dict[str, Any] = {}
+    sidecar = path / SIDECAR
+    if sidecar.is_file():
+        try:
+            meta = json.loads(sidecar.read_text())
+        except (OSError, ValueError):
+            meta = {}
+    meta['recovered_from'] = str(path)
+    by_topic: dict[str, list[tuple[int, bytes]]] = {}
+    topics: dict[str, str] = {}
+    for cid, t, raw in messages:
+        topic, type_name = channels[cid]
+        topics[topic] = type_name
+        by_topic.setdefault(topic, []).append((t, raw))
+    out_path = _write_logged(out, by_topic, topics, meta)
+    return out_path, {t: len(v) for t, v in by_topic.items()}
+
+
+def _write_logged(path: Path, messages: Mapping[str, list[tuple[int, bytes]]],
+                  topics: Mapping[str, str], metadata: Mapping[str, Any]) -> Path:
+    """Write messages that already carry their log time."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    store = typestore_for(set(topics.values()))
+    writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    for key, value in metadata.items():
+        writer.set_custom_data(f'avc/{key}', json.dumps(value, default=str))
+    writer.open()
+    try:
+        conns = {t: writer.add_connection(t, n, typestore=store) for t, n in topics.items()}
+        merged = sorted((t_ns, i, topic, raw) for topic, msgs in messages.items()
+                        for i, (t_ns, raw) in enumerate(msgs))
+        for t_ns, _i, topic, raw in merged:
+            writer.write(conns[topic], t_ns, raw)
+    finally:
+        writer.close()
+    return path
+
+
+class BagError(ValueError):
+    """A bag that cannot be used (missing, corrupt, not a bag): the message says why."""
+
+
 def bag_counts(path: str | Path) -> dict[str, int]:
     """Messages per topic of a bag, read with rosbags."""
     from rosbags.rosbag2 import Reader
@@ -235,4 +483,5 @@ def bag_counts(path: str | Path) -> dict[str, int]:
         return {c.topic: c.msgcount for c in reader.connections}
 
 
-__all__ = ['DEPTH', 'Recorder', 'bag_counts', 'typestore_for', 'write_bag']
+__all__ = ['CHUNK_BYTES', 'DEPTH', 'BagError', 'BagStream', 'Recorder', 'bag_counts',
+           'cdr_stamp_ns', 'recover_bag', 'typestore_for', 'write_bag']

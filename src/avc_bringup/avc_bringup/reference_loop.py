@@ -84,6 +84,8 @@ def run_loop(p: LoopParams, x: np.ndarray, d: np.ndarray, s_true: np.ndarray,
     p_es = p_m = p_w = p_open = 0.0  # gate / watchdog powers (one supervisor, K summed)
     is_open = not gated
     s_open = s_hat.copy()
+    p_v = p.probe_variance
+    fired = False
     out = {name: np.zeros((t_len, width)) for name, width in
            (('e', n_err), ('e_w', n_err), ('y', n_act), ('v', n_act))}
     for n in range(t_len):
@@ -147,8 +149,10 @@ def run_loop(p: LoopParams, x: np.ndarray, d: np.ndarray, s_true: np.ndarray,
         if p.method != 'fxlms':
             step = step_s
             if p.normalize_probe and p.probe_variance > 0:
-                energy = float(np.sum(vbuf * vbuf)) / n_act
-                step = p.mu_s / max(energy, p.probe_floor * lt * p.probe_variance)
+                if gated and fired:
+                    p_v = max(p_v, p.probe_variance)
+                p_v = g_dec * p_v + (1 - g_dec) * float(np.mean(v * v))
+                step = p.mu_s / (lt * max(p_v, p.probe_floor * p.probe_variance))
             if gated and is_open:
                 step = step_s * p.track_factor
             for k in range(n_err):

@@ -15,7 +15,8 @@ FS = 10_000.0
 
 def loop_params(cfg: RunConfig) -> LoopParams:
     """LoopParams with every field taken, by name, from the run's core configurations."""
-    method = {'modified': 'modified', 'eriksson': 'eriksson', 'fxlms-true-s': 'fxlms'}
+    method = {'modified': 'modified', 'modified-plain': 'modified', 'eriksson': 'eriksson',
+              'fxlms-true-s': 'fxlms'}
     sources = (cfg.controller_config(), cfg.identifier_config(), cfg)
     values = {}
     for f in dataclasses.fields(LoopParams):
@@ -36,10 +37,21 @@ def injected_signals(samples: int, seed: int):
     return x, d, probe
 
 
-@pytest.mark.parametrize('method', ['modified', 'eriksson', 'fxlms-true-s'])
-def test_block_cores_at_n1_equal_the_per_sample_algorithm(method):
-    samples = 1500
-    cfg = RunConfig(method=method, frame=1, duration_s=samples / FS, probe_variance=0.01)
+# Eriksson with the default mu_s runs away on this plant (its S_hat update sees all of d + S*y),
+# and rounding differences then grow chaotically: compare it where it is stable.
+EQUALITY_CASES = [
+    ('modified', {}, 1500),
+    ('modified', {'controller_options': {'watchdog_factor': 0.9}}, 3000),  # many resets
+    ('modified-plain', {}, 1500),
+    ('eriksson', {'mu_s': 0.005, 'probe_variance': 0.1}, 1500),
+    ('fxlms-true-s', {}, 1500),
+]
+
+
+@pytest.mark.parametrize(('method', 'options', 'samples'), EQUALITY_CASES)
+def test_block_cores_at_n1_equal_the_per_sample_algorithm(method, options, samples):
+    cfg = RunConfig(method=method, frame=1, duration_s=samples / FS,
+                    **{'probe_variance': 0.01, **options})
     x, d, probe = injected_signals(samples, 4)
     res = run(cfg, reference=x, disturbance=d, probe_source=probe, progress=False)
     s_true = S_EQ18.reshape(1, 1, -1)
@@ -49,7 +61,8 @@ def test_block_cores_at_n1_equal_the_per_sample_algorithm(method):
     scale = np.max(np.abs(d))
     np.testing.assert_allclose(res.e, ref['e'], rtol=0, atol=1e-9 * scale)
     np.testing.assert_allclose(res.y, ref['y'], rtol=0, atol=1e-9 * scale)
-    np.testing.assert_allclose(res.s_hat, ref['s_hat'], rtol=0, atol=1e-9)
+    if method != 'fxlms-true-s':  # there the identifier is idle; the loop holds the fixed S
+        np.testing.assert_allclose(res.s_hat, ref['s_hat'], rtol=0, atol=1e-9)
 
 
 def test_same_seed_same_numbers_and_seed_matters():

@@ -7,7 +7,9 @@
   (throttled) and counted on ``/diagnostics``;
 * ``/diagnostics``: one DiagnosticStatus per node, once per ``diagnostics_period`` of wall time,
   with the node's counters (processed frames, misses, ...) and every join's counters
-  (``<join>/refused/<reason>``); level WARN once a frame was refused or missed;
+  (``<join>/refused/<reason>``); level WARN once a frame was refused or missed; stamped with
+  the node's simulated time (:meth:`AvcNode.sim_stamp`: the ROS clock with ``use_sim_time``,
+  else the end of the last frame its joins completed, with no /clock subscription);
 * ``monitor(values, frame_index)``: decimated scalar topics ``monitor/<name>``
   (std_msgs/Float64), published every ``monitor_decimation`` frames;
 * ``finish(code)``: end the run; :func:`run_node` then returns ``code``.
@@ -16,7 +18,9 @@
 SIGINT/SIGTERM stop it, KeyboardInterrupt/ExternalShutdownException, destroy_node and
 try_shutdown), so that a node's ``main()`` is ``sys.exit(run_node(MyNode, args))``. A
 :class:`~avc_common.config.ConfigError` raised while the node is built becomes a one-line error
-and exit status 2, never a traceback.
+and exit status 2, never a traceback. With ``AVC_PROFILE=DIR`` in its environment a node runs
+under cProfile and writes ``DIR/<node name>.prof`` when it ends (a development aid:
+``start_graph(..., env={'AVC_PROFILE': DIR})``).
 """
 
 from __future__ import annotations
@@ -142,8 +146,29 @@ class AvcNode(Node):
         status.values = [KeyValue(key=str(k), value=str(v))
                          for k, v in self.diagnostic_values().items()]
         msg = DiagnosticArray(status=[status])
-        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.stamp = self.sim_stamp()
         self._diag_pub.publish(msg)
+
+    def sim_stamp(self) -> Any:
+        """The node's simulated time as a builtin_interfaces/Time.
+
+        With ``use_sim_time`` the ROS clock (the plant's /clock). Without it (the default of
+        the graphs: a /clock subscription in every node costs a Python callback per frame), the
+        end of the last frame the node's joins completed, which in lock-step is the /clock the
+        plant published for it; 0 before any frame.
+        """
+        if self._use_sim_time():
+            return self.get_clock().now().to_msg()
+        from avc_common.frames import stamp
+        best = (0, 1.0)
+        for join in self._joins.values():
+            if join.fs and join.next_first_sample / join.fs > best[0] / best[1]:
+                best = (join.next_first_sample, join.fs)
+        return stamp(*best)
+
+    def _use_sim_time(self) -> bool:
+        return (self.has_parameter('use_sim_time')
+                and bool(self.get_parameter('use_sim_time').value))
 
     # -- start-up -------------------------------------------------------------------------
     def wait_for_peers(self, requirements: dict[str, tuple[Callable[[], int], int]],
@@ -208,6 +233,29 @@ def _log_cpu(node: Node) -> None:
           f'{cpu / frames * 1e3:.3f} ms per frame', file=sys.stderr, flush=True)
 
 
+def _start_profile() -> Any:
+    """A running cProfile.Profile if $AVC_PROFILE names a directory (development aid)."""
+    import os
+    if not os.environ.get('AVC_PROFILE'):
+        return None
+    import cProfile
+    profile = cProfile.Profile()
+    profile.enable()
+    return profile
+
+
+def _stop_profile(profile: Any, name: str) -> None:
+    """Write the profile to $AVC_PROFILE/<node name>.prof."""
+    if profile is None:
+        return
+    import os
+    from pathlib import Path
+    profile.disable()
+    out = Path(os.environ['AVC_PROFILE'])
+    out.mkdir(parents=True, exist_ok=True)
+    profile.dump_stats(str(out / f'{name}.prof'))
+
+
 def run_node(node_cls: type[Node], args: list[str] | None = None) -> int:
     """Run one node until it finishes, fails or is interrupted; return the exit status.
 
@@ -225,6 +273,7 @@ def run_node(node_cls: type[Node], args: list[str] | None = None) -> int:
         print(f'{prog}: error: could not parse the ROS arguments: {err}', file=sys.stderr)
         return EXIT_CONFIG
     node = None
+    profile = _start_profile()
     try:
         node = node_cls()
         executor = EventsExecutor()
@@ -246,5 +295,6 @@ def run_node(node_cls: type[Node], args: list[str] | None = None) -> int:
     finally:
         if node is not None:
             _log_cpu(node)
+            _stop_profile(profile, node.get_name())
             node.destroy_node()
         rclpy.try_shutdown()

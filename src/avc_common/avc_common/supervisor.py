@@ -15,8 +15,10 @@ so that both take the same decisions without an extra message::
 
 While the gate is closed W is held (zero at the start, reset to zero by the watchdog) and the
 identifier runs at its full step; while it is open W adapts and the identifier runs at its
-tracking step. When the watchdog fires, the identifier also restores the S_hat it had when the gate opened (the last
-estimate that explained the probe; the transient may have corrupted the tracking updates since). One supervisor per sensor k when decentralised (loop j = k), else one for all.
+tracking step. When the watchdog fires, the identifier also restores the S_hat it had when the
+gate opened (the last estimate that explained the probe; the transient may have corrupted the
+tracking updates since). One supervisor per sensor k when decentralised (loop j = k), else one
+for all.
 """
 
 from __future__ import annotations

@@ -11,6 +11,10 @@ Lock-step (``mode: lockstep``): once its peers are matched (at least ``reference
 (+ disturbance[k]), /clock = end of frame k and reference[k + 1]. After ``duration_s`` it exits
 with status 0.
 
+``speed_steps`` (plants with a shaft speed, the gearbox): (time [s], rpm) steps, each applied
+with ``set_speed`` at the first frame boundary at or after its sample, before that frame's
+reference is made: the in-process pipeline's ``RunConfig.speed_steps`` schedule.
+
 Free-running (``mode: free``): a wall-clock timer per frame (N / fs). At each tick the drive of
 the frame is taken if it arrived; otherwise the miss is counted (``/diagnostics``,
 ``monitor/missed_frames``) and the last drive is held or zero is applied (``miss_policy``).
@@ -66,6 +70,11 @@ class PlantNodeConfig:
                                   lo=0.0, hi=1e6)
     plant_options: str = param('', 'further options of the plant core, a YAML mapping, e.g. '
                                '"{change_at: 50000}"', read_only=True)
+    speed_steps: str = param('', 'shaft speed steps, a YAML list of [time_s, rpm] pairs, time in '
+                             'simulated seconds from sample 0 of the run; a step is applied at '
+                             'the first frame boundary at or after round(time_s fs) samples, '
+                             'e.g. "[[3.0, 1000.0]]" (plants with a shaft speed: gearbox)',
+                             read_only=True)
     miss_policy: str = param('hold', 'free mode: drive applied when a frame is late',
                              choices=('hold', 'zero'))
     match_timeout_s: float = param(30.0, 'wall time to wait for the peers before failing [s]',
@@ -127,6 +136,9 @@ class PlantNode(AvcNode):
         self.n = cfg.frame_size
         self.fs = float(self.plant.fs)
         self.num_frames = round(cfg.duration_s * self.fs / self.n) if cfg.duration_s else 0
+        self._speed_at = self._speed_steps(cfg, self.fs)
+        if self._speed_at and not hasattr(self.plant, 'set_speed'):
+            raise ConfigError(f"parameter 'speed_steps': plant {cfg.plant!r} has no shaft speed")
         self.frame = 0
         self._u_last = np.zeros((self.n, self.plant.num_actuators))
         self._power = PowerWindow()
@@ -174,6 +186,21 @@ class PlantNode(AvcNode):
             opts.update({name: getattr(cfg, name) for name in FIR_OPTIONS})
         opts.update(extra)
         return opts
+
+    @staticmethod
+    def _speed_steps(cfg: PlantNodeConfig, fs: float) -> list[tuple[int, float]]:
+        """``speed_steps`` as sorted (sample, rpm) pairs (the pipeline's ``speed_at``)."""
+        if not cfg.speed_steps.strip():
+            return []
+        try:
+            steps = yaml.safe_load(cfg.speed_steps)
+            out = sorted((round(float(t) * fs), float(rpm)) for t, rpm in steps or [])
+        except (yaml.YAMLError, TypeError, ValueError):
+            raise ConfigError("parameter 'speed_steps' must be a YAML list of [time_s, rpm] "
+                              f'pairs, got {cfg.speed_steps!r}') from None
+        if any(k < 0 for k, _ in out):
+            raise ConfigError("parameter 'speed_steps': times must be >= 0 s")
+        return out
 
     def _on_change(self, name: str, value: Any) -> None:
         core_cfg = getattr(self.plant, 'config', None)
@@ -233,8 +260,12 @@ class PlantNode(AvcNode):
         self._step(self._u_last if self.cfg.miss_policy == 'hold' else self._u_last * 0.0)
 
     def _publish_reference(self) -> None:
-        x = self.plant.reference(self.n)
         k0 = self.frame * self.n
+        while self._speed_at and self._speed_at[0][0] <= k0:  # as pipeline.run, before x[k]
+            rpm = self._speed_at.pop(0)[1]
+            self.plant.set_speed(rpm)
+            self.get_logger().info(f'speed step to {rpm} rpm at sample {k0}')
+        x = self.plant.reference(self.n)
         self.pub_ref.publish(encode_frame(x, k0, self.fs, self._names['x'], self.cfg.frame_id))
         self._t_ref[k0] = time.perf_counter()
         if len(self._t_ref) > 1000:  # drive frames that never came (free mode, misses)

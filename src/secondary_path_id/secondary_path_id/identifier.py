@@ -9,8 +9,9 @@ through the actuators. Per sample n (paper Eqs. 15, 17, 19; Fig. 13)::
     v'_j(n+1) = v_j(n+1) * g(n),  g(n) = mean_k e_w,k(n)^2 / e_ref^2  energy-weighted, Eq. 19
 
 with the step mu_n (docs/ALGORITHM.md):
-    gate closed (W held):   mu_n = mu_s / max(||v'_n||^2 / J, probe_floor L sigma^2)
-                            (normalize_probe: NLMS on the applied probe window v'_n)
+    gate closed (W held):   mu_n = mu_s / (L max(P(v'), probe_floor sigma^2))  (normalize_probe;
+                            P(v') = exponential average of v'^2 over gate_tau samples, reset
+                            to >= sigma^2 when the watchdog fires)
     gate open (W adapts):   mu_n = track_factor mu_s / (L sigma^2)
     paper / plain:          mu_n = mu_s / (L sigma^2)
 The gate is the controller's (avc_common.supervisor), run here on the same e, e_w, e_s with the
@@ -71,9 +72,10 @@ class IdentifierConfig:
                                 'to mu_s: W transients leave d + S*y in e_s that Q has not yet '
                                 'followed, which would otherwise swamp the probe', lo=0.0,
                                 hi=1.0)
-    normalize_probe: bool = param(True, 'while W is held, NLMS step on the probe actually '
-                                  'applied, mu_s / max(||v\'_n||^2 / J, probe_floor L '
-                                  'sigma^2); else per unit sigma^2, mu_s / (L sigma^2)')
+    normalize_probe: bool = param(True, 'while W is held, S_hat step per unit of the probe power '
+                                  'actually applied, mu_s / (L max(P(v\'), probe_floor '
+                                  'sigma^2)), P(v\') averaged over gate_tau; else per unit '
+                                  'sigma^2, mu_s / (L sigma^2)')
     probe_floor: float = param(0.01, 'floor of the normalising probe power, relative to sigma^2',
                                lo=1e-6, hi=1.0)
     use_q: bool = param(True, 'subtract q = Q * x from e_w before the S_hat update (Fig. 13)')
@@ -111,7 +113,8 @@ class OnlineIdentifier:
         self.config = validate(config)
         self.j, self.k = num_actuators, num_errors
         if config.decentralized and self.j != self.k:
-            raise ValueError(f'decentralized identification needs J = K, got J={self.j}, K={self.k}')
+            raise ValueError('decentralized identification needs J = K, '
+                             f'got J={self.j}, K={self.k}')
         self._mask = (np.repeat(np.eye(self.k, self.j), config.taps, axis=1)
                       if config.decentralized else None)  # (K, J L_s)
         self._source = None if probe_source is None else np.asarray(probe_source, dtype=float)
@@ -131,6 +134,9 @@ class OnlineIdentifier:
         self.gain: float | np.ndarray = 0.0
         self.samples = 0  # samples identified so far
         self._pending: np.ndarray | None = None
+        self._p_v: float | np.ndarray = (np.full(self.j, config.probe_variance)
+                                         if config.decentralized else config.probe_variance)
+        # ^ short-term power of the applied probe v' (prior: sigma^2)
         self.supervisor = IdentificationSupervisor(config.gate_ratio, config.gate_tau,
                                                    config.watchdog_factor, self.k,
                                                    config.decentralized, enabled=config.gate)
@@ -176,38 +182,35 @@ class OnlineIdentifier:
                 rows = np.broadcast_to(sup.fired, (self.k,))
                 self._s2[rows] = self._s_open[rows]
         if cfg.probe != 'off' or self.samples < cfg.preid_samples:
-            # Step per sensor row k (decentralised: row k <-> actuator j = k), shape (K, 1).
-            step = np.full((self.k, 1), self.step_size)
-            var = cfg.probe_variance
-            if cfg.normalize_probe and var > 0:
-                # While W is held: NLMS on the probe actually applied (the Eq. 19 gain makes it
-                # g^2 sigma^2 << sigma^2): sample n weighted by 1 / max(||v'_n||^2 / J,
-                # probe_floor L sigma^2), ||v'_n||^2 = sum_j sum_l v'_j(n - l)^2.
-                floor = cfg.probe_floor * cfg.taps * var
-                v3 = v2.reshape(n, self.j, -1)
-                energy = np.einsum('njl,njl->nj', v3, v3)  # (N, J)
-                if cfg.decentralized:
-                    wgt = 1.0 / np.maximum(energy, floor)  # (N, K): row k, actuator j = k
-                else:
-                    wgt = np.repeat(1.0 / np.maximum(energy.mean(axis=1, keepdims=True), floor),
-                                    self.k, axis=1)
-                grad = (e_s * wgt).T @ v2  # (K, J L_s): sum_n w_k(n) e_s,k(n) v'_j(n - l)
-                step[:, 0] = cfg.mu_s
-            else:
-                grad = e_s.T @ v2  # (K, J L_s): sum_n e_s,k(n) v'_j(n - l)
+            grad = e_s.T @ v2  # (K, J L_s): sum_n e_s,k(n) v'_j(n - l)
             if self._mask is not None:
                 grad *= self._mask
             if cfg.leak_s:
                 self._s2 *= (1.0 - cfg.leak_s) ** n
+            # Step per sensor row k (decentralised: row k <-> actuator j = k), shape (K, 1).
+            step = np.full((self.k, 1), self.step_size)
+            var = cfg.probe_variance
+            if cfg.normalize_probe and var > 0:
+                # While W is held: per unit of the probe power actually applied (the Eq. 19
+                # gain makes it g^2 sigma^2 << sigma^2), P(v') averaged over gate_tau samples
+                # and floored at probe_floor sigma^2; reset to sigma^2 when the watchdog fires
+                # (the faded probe of the converged loop must not inflate the restart step).
+                decay = (1.0 - 1.0 / cfg.gate_tau) ** n
+                if cfg.decentralized:
+                    p_v = np.einsum('nj,nj->j', v, v) / n  # (J,) = (K,)
+                else:
+                    p_v = float(np.vdot(v, v)) / v.size
+                if opened is not None and self.supervisor.fired.any():
+                    self._p_v = np.where(self.supervisor.fired, np.maximum(self._p_v, var),
+                                         self._p_v)
+                    if not cfg.decentralized:
+                        self._p_v = float(self._p_v[0])
+                self._p_v = decay * self._p_v + (1.0 - decay) * p_v
+                step[:, 0] = cfg.mu_s / (cfg.taps * np.maximum(self._p_v, cfg.probe_floor * var))
             if opened is not None and self.samples + n > cfg.preid_samples and opened.any():
                 # W adapts in this frame (gate open): tracking step, per unit sigma^2 (never per
                 # unit of the faded probe power, which would amplify the residual as e_w -> 0).
                 rows = np.broadcast_to(opened, (self.k,))
-                if cfg.normalize_probe and var > 0:
-                    plain = e_s.T @ v2
-                    if self._mask is not None:
-                        plain *= self._mask
-                    grad[rows] = plain[rows]
                 step[rows, 0] = self.step_size * cfg.track_factor
             self._s2 += step * grad
         if cfg.decentralized:

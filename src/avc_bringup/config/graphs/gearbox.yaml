@@ -1,13 +1,18 @@
-# The simulated gearbox (SPEC.md) in lock-step: plant, controller, identifier and driver as four
-# processes. ./avc launch gearbox --duration 2 (the step sizes are not tuned here).
+# The simulated gearbox (SPEC.md, issue 4) in lock-step: plant, controller, identifier and driver
+# as four processes. ./avc launch gearbox --duration 2 [--run method=fxlms-true-s ...]
+# run_config: the project's gearbox preset (avc_bringup.presets.gearbox_run_config: 500 rpm,
+# tacho reference at 1, 2, 3 f_m, sensor noise, N = 150, L_s = 128, 1 s pre-identification);
+# the other fields are its overrides (--run FIELD=VALUE, e.g. speed_steps=[[2.0,1000.0]]), and
+# the nodes get exactly the in-process pipeline's parameters (avc_bringup.graph_params).
+# (1 s pre-identification + duration_s must be whole frames of 150 samples: 0.5, 2, 3.5 s ...)
 description: gearbox plant (SPEC.md) + modified FxLMS + online S-hat + driver, lock-step
+run_config: {preset: gearbox, duration_s: 2.0}
 nodes:
   - name: plant
     package: gear_plant_sim
     executable: plant_node
     params: [common.yaml, gearbox.yaml, plant.yaml]
-    parameters: {plant: gearbox, plant_options: {rpm: 500.0}, duration_s: 2.0,
-                 error_subscribers: 2}
+    parameters: {plant: gearbox}
     ends_run: true
   - name: controller
     package: anc_controller

@@ -1,0 +1,183 @@
+"""Issue 4's closed loop on the gearbox THROUGH THE 4-PROCESS LOCK-STEP GRAPH.
+
+* bit-identity: ``run_graph(gearbox_run_config(...))`` gives the in-process pipeline's signals
+  bit for bit (tacho reference with inverse-S gains, sensor noise, the disturbance twin, the
+  1 s pre-identification, N = 150, L_s = 128, and a speed step applied by the plant node);
+* acceptance (issue 4) through the graph: 500 rpm, 5 N m, sensor noise 0.002 m/s^2, 'modified'
+  (online S-hat): within 2 s of control >= 30 dB at 2 f_m and >= 20 dB at f_m and 3 f_m at both
+  error sensors (s3, s4), no divergence; after a step to 1000 rpm, the same again within 2 s
+  (attenuation on the last 0.5 s before each deadline, avc_bringup.spectra convention).
+
+The graph needs whole frames: 1 s pre-identification + control must be a multiple of 150
+samples (0.5, 2, 3.5, 4.1 s of control ...). The acceptance run is 4.1 s of control (step at
+2 s); its windows end exactly 2 s after the start and 2 s after the step, as in
+test_gearbox_closed_loop.py. It takes about 15-25 s of wall time here (2 shared cores).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
+
+from avc_bringup import pipeline, spectra
+from avc_bringup.graph_params import node_parameters, speed_steps_text
+from avc_bringup.graph_run import run_graph, same_signals
+from avc_bringup.launcher import apply_overrides, load_graph
+from avc_bringup.presets import gearbox_run_config
+
+pytest.importorskip('gear_plant_sim.gearbox')
+
+FS = 10_000.0
+FIELDS = ('x', 'e', 'd', 'e_w', 'y', 'v', 'u', 's_hat')
+#: minimum attenuation [dB] at f_m, 2 f_m, 3 f_m (issue 4)
+REQUIRED = np.array([20.0, 30.0, 20.0])
+STEP_S = 2.0
+
+
+def core_sources_stamp() -> list[float]:
+    """mtimes of the core sources (the nodes import them when they start, this process once)."""
+    import importlib
+    mods = ('anc_controller.fxlms', 'secondary_path_id.identifier', 'avc_common.supervisor',
+            'avc_common.fir', 'gear_plant_sim.gearbox.plant', 'gear_plant_sim.gearbox.stepper',
+            'actuator_driver.drive')
+    out = []
+    for name in mods:
+        with contextlib.suppress(ImportError):
+            out.append(Path(importlib.import_module(name).__file__).stat().st_mtime)
+    return out
+
+
+STAMP_AT_IMPORT = core_sources_stamp()
+
+
+def _skip_if_sources_changed() -> None:
+    if core_sources_stamp() != STAMP_AT_IMPORT:
+        pytest.skip('a core source changed since this process imported it (a concurrent edit): '
+                    'the nodes and the pipeline may run different code')
+
+
+def _attenuation(e: np.ndarray, d: np.ndarray, rpm: float, end: int) -> np.ndarray:
+    return spectra.attenuation_db(e[:end], d[:end], FS, 28 * rpm / 60.0, (1, 2, 3), 0.5)
+
+
+@pytest.mark.timeout(240)
+def test_gearbox_graph_equals_pipeline(ros_env, tmp_path) -> None:
+    # 1 s pre-identification + 0.5 s control = 100 frames of 150; speed step inside control
+    run = gearbox_run_config(duration_s=0.5, speed_steps=((0.2, 1000.0),))
+    graph = run_graph(run, domain_id=int(ros_env['ROS_DOMAIN_ID']), log_dir=tmp_path / 'logs',
+                      timeout=200)
+    ref = pipeline.run(run, progress=False)
+    _skip_if_sources_changed()
+    assert graph.status == 0
+    assert len(graph.e) == run.control_samples and graph.e.shape[1] == 2
+    same = same_signals(graph, ref, FIELDS)
+    assert all(same.values()), same
+    np.testing.assert_array_equal(graph.s_true, ref.s_true)
+    log = (tmp_path / 'logs' / 'plant.log').read_text()
+    assert 'speed step to 1000.0 rpm at sample 12000' in log
+    print(f'\ngearbox graph == pipeline (N = {run.frame}, speed step): {sorted(same)}; graph '
+          f'steady RTF {graph.real_time_factor}, round trip p50/p99 {graph.round_trip_ms} ms')
+
+
+@pytest.mark.timeout(300)
+def test_gearbox_closed_loop_through_the_graph(ros_env, tmp_path) -> None:
+    run = gearbox_run_config(duration_s=2 * STEP_S + 0.1, speed_steps=((STEP_S, 1000.0),))
+    assert run.plant_options['noise_std'] > 0 and run.method == 'modified'
+    g = run_graph(run, domain_id=int(ros_env['ROS_DOMAIN_ID']), log_dir=tmp_path / 'logs',
+                  timeout=280)
+    assert g.status == 0 and not g.diverged
+    assert np.all(np.isfinite(g.e)) and np.all(np.isfinite(g.u))
+    assert np.max(np.abs(g.u)) < 200.0  # never at the force limit
+    step = int(STEP_S * FS)
+    before = _attenuation(g.e, g.d, 500.0, step)
+    after = _attenuation(g.e, g.d, 1000.0, 2 * step)
+    msg = (f'graph: dB at (f_m, 2f_m, 3f_m) x (s3, s4): 500 rpm {before.round(1).tolist()}, '
+           f'1000 rpm {after.round(1).tolist()}; steady RTF {g.real_time_factor}')
+    print('\n' + msg)
+    assert np.all(before >= REQUIRED[:, None]), msg
+    assert np.all(after >= REQUIRED[:, None]), msg
+    assert np.std(g.e[-5000:]) < 1.1 * np.std(g.d[-5000:]), msg
+
+
+def test_gearbox_graph_parameters() -> None:
+    run = gearbox_run_config(duration_s=2.0, speed_steps=((1.0, 1000.0), (0.5, 700.0)))
+    params = node_parameters(run)
+    plant = params['plant']
+    assert plant['plant'] == 'gearbox' and plant['frame_size'] == 150
+    assert plant['duration_s'] == pytest.approx(3.0)
+    opts = plant['plant_options']
+    assert opts['reference'] == 'tacho' and opts['reference_gain'] == 'inverse-s'
+    assert opts['noise_std'] == 0.002 and opts['track_disturbance'] is True
+    assert opts['seed'] == run.seeds()[0]
+    # times from sample 0 of the run (1 s pre-identification first), in the pipeline's order
+    assert plant['speed_steps'] == speed_steps_text(run) == '[[2.0, 1000.0], [1.5, 700.0]]'
+    ctl, ident = run.controller_config(), run.identifier_config()
+    assert params['controller']['taps_w'] == ctl.taps_w == 1
+    assert params['controller']['gate'] is False and params['controller']['watchdog_factor'] == 0
+    assert params['identifier']['energy_ref'] == ident.energy_ref == 100.0
+    assert params['identifier']['normalize_probe'] is False
+    assert params['controller']['num_references'] == 6
+    assert params['driver']['num_actuators'] == params['driver']['num_errors'] == 2
+
+
+def test_gearbox_graph_description_uses_the_preset() -> None:
+    graph = load_graph('gearbox')
+    apply_overrides(graph, runs=['speed_steps=[[1.0, 1000.0]]'], duration=2.0)
+    want = node_parameters(gearbox_run_config(duration_s=2.0, speed_steps=((1.0, 1000.0),)))
+    for node, params in want.items():
+        got = graph.node(node).parameters
+        assert {k: got[k] for k in params} == params, node
+
+
+def test_demo_config_and_segments() -> None:
+    from avc_bringup import demo
+    args = demo.build_parser().parse_args([])
+    cfg = demo.make_config(args)
+    assert cfg.plant == 'gearbox' and cfg.speed_steps == ((2.0, 1000.0),)
+    assert (cfg.preid_samples + cfg.control_samples) % cfg.frame == 0  # whole frames
+    assert cfg.duration_s == pytest.approx(4.01)
+    assert demo.speed_segments(cfg) == [(500.0, 0.0, 2.0), (1000.0, 2.0, 4.0)]
+    fir = demo.make_config(demo.build_parser().parse_args(['--plant', 'fir-benchmark']))
+    assert (fir.plant, fir.frame, fir.duration_s, fir.probe_variance) == \
+        ('fir-benchmark', 100, 1.0, 0.01)
+
+
+@pytest.mark.timeout(240)
+def test_demo_runs_the_gearbox_graph_records_a_bag_and_matches(tmp_path, monkeypatch,
+                                                              capfd) -> None:
+    from avc_bringup import demo
+    monkeypatch.setenv('AVC_ROOT', str(tmp_path))
+    status = demo.main(['--duration', '2', '--step', 'none', '--name', 'unit'])
+    out = capfd.readouterr().out
+    _skip_if_sources_changed()
+    assert re.search(r'graph == in-process pipeline \(bit for bit\) +yes', out), out
+    assert 'issue 4 acceptance (ROS graph): met' in out, out
+    assert status == 0, out
+    bag = tmp_path / 'bags' / 'unit' / 'bag'
+    assert (bag / 'metadata.yaml').is_file() and list(bag.glob('*.mcap'))
+    assert str(bag) in out
+
+
+def test_every_core_field_reaches_the_nodes() -> None:
+    """graph_params carries the ControllerConfig / IdentifierConfig / DriveConfig fields that
+    are ROS parameters (they carry a description): a field without one would silently keep
+    its node default in the graph (controller_options / identifier_options of the preset)."""
+    import dataclasses
+
+    from actuator_driver.drive import DriveConfig
+    from anc_controller.fxlms import ControllerConfig
+    from secondary_path_id.identifier import IdentifierConfig
+    for cls in (ControllerConfig, IdentifierConfig, DriveConfig):
+        missing = [f.name for f in dataclasses.fields(cls) if 'description' not in f.metadata]
+        assert not missing, f'{cls.__name__}: fields without a ROS parameter: {missing}'
+    run = gearbox_run_config(controller_options={'leak_w': 1e-6},
+                             identifier_options={'mu_s': 0.01})
+    params = node_parameters(run)
+    assert params['controller']['leak_w'] == 1e-6 and params['identifier']['mu_s'] == 0.01
