@@ -280,9 +280,11 @@ def main() -> int:
             print(f'{r["label"]:<26} {rpm:>5}  ' + '  '.join(f'{v:7.1f}' for v in vals) +
                   f'  {cs} {r["wall_s"]:5.1f} {r["u_max"]:6.1f} {r["probe_rms_control"]:.1e}'
                   + flag)
-        disp = displacement_attenuation(r['extras']['housing_disp'],
-                                        unc_by_pre[r['config'].preid_s]['housing_disp'],
-                                        28 * 500 / 60, step)
+        ctl_disp = r['extras']['housing_disp']
+        # a diverged run stops early: no full 500 rpm segment to compare
+        disp = (displacement_attenuation(ctl_disp, unc_by_pre[r['config'].preid_s]['housing_disp'],
+                                         28 * 500 / 60, step)
+                if len(ctl_disp) >= step else np.full((3, 2), np.nan))
         rows.append({
             'label': r['label'], 'method': r['method'], 'diverged': r['diverged'],
             'finite': r['finite'],

@@ -118,6 +118,19 @@ def test_attenuation_known_ratios_and_noise_floor() -> None:
     floor = rows[0][0].e_floor
     # Hann bin of white noise: median ~ 2.0 sigma / sqrt(n), n = 4800
     assert 0.5 * 2.0 * 0.002 / np.sqrt(4800) < floor < 2.0 * 2.0 * 0.002 / np.sqrt(4800)
+    # a line cancelled below the floor counts as attenuated to the floor, not further
+    # (noise with its bins k-1..k+1 at f0 removed over the analysed segment: its Hann amplitude
+    # at f0 is then 0, as after a narrow-band canceller, while the floor stays)
+    noise = _tones(20_000, fs, f0, {}, noise=0.002)
+    seg = spectra.steady_segment(20_000, fs, f0, 0.5)
+    spec = np.fft.rfft(noise[seg])
+    k0 = round(f0 * (seg.stop - seg.start) / fs)
+    spec[k0 - 1:k0 + 2] = 0.0
+    noise[seg] = np.fft.irfft(spec, seg.stop - seg.start)
+    quiet = spectra.harmonic_table(noise[:, None], d[:, :1], fs, f0)[0][0]
+    assert quiet.floor_limited and not rows[1][1].floor_limited
+    assert quiet.attenuation_db == pytest.approx(20 * np.log10(0.01 / quiet.e_floor))
+    assert quiet.raw_attenuation_db > quiet.attenuation_db + 10
     with pytest.raises(ValueError):
         spectra.attenuation_db(e[:, :1], d, fs, f0)
 

@@ -30,7 +30,7 @@ import yaml
 
 from anc_controller.fxlms import AdaptiveController, ControllerConfig
 from avc_common.config import ConfigError, param
-from avc_common.frames import FrameError, decode_secondary_path, encode_frame
+from avc_common.frames import FrameError, decode_secondary_path, frame_to_cdr
 from avc_common.node_base import AvcNode, run_node
 from avc_common.qos import ESTIMATE, LOCKSTEP
 from avc_interfaces.msg import SecondaryPath, SignalFrame
@@ -100,7 +100,9 @@ class ControllerNode(AvcNode):
         self._ready: deque[tuple[int, dict[str, Any]]] = deque()
         self._next_control = 0  # first_sample of the next frame allowed to be controlled
         self.pub_control = self.create_publisher(SignalFrame, 'anc/control', LOCKSTEP)
-        subs = {t: self.create_subscription(cls, t, cb, qos) for t, cls, cb, qos in (
+        # raw=True: the callbacks get the CDR bytes, decoded by avc_common.frames (no Python
+        # message is built; the same values, see frames.py)
+        subs = {t: self.create_subscription(cls, t, cb, qos, raw=True) for t, cls, cb, qos in (
             ('plant/reference', SignalFrame, self._on_reference, LOCKSTEP),
             ('spid/estimate', SecondaryPath, self._on_estimate, ESTIMATE),
             ('plant/error', SignalFrame, self._on_error, LOCKSTEP),
@@ -118,13 +120,13 @@ class ControllerNode(AvcNode):
             self.monitor_decimation = value
 
     # -- inputs ---------------------------------------------------------------------------
-    def _on_reference(self, msg: SignalFrame) -> None:
-        self._ready.extend(self.join_control.offer('reference', msg))
+    def _on_reference(self, raw: bytes) -> None:
+        self._ready.extend(self.join_control.offer('reference', raw))
         self._control_ready()
 
-    def _on_estimate(self, msg: SecondaryPath) -> None:
+    def _on_estimate(self, raw: bytes) -> None:
         try:
-            est = decode_secondary_path(msg, self.cfg.num_errors, self.cfg.num_actuators,
+            est = decode_secondary_path(raw, self.cfg.num_errors, self.cfg.num_actuators,
                                         self.fs, self.cfg.s_hat_taps)
         except FrameError as err:
             self.join_control.refuse('estimate', err)
@@ -132,11 +134,11 @@ class ControllerNode(AvcNode):
         self._ready.extend(self.join_control.offer('estimate', est))
         self._control_ready()
 
-    def _on_error(self, msg: SignalFrame) -> None:
-        self._update(self.join_update.offer('error', msg))
+    def _on_error(self, raw: bytes) -> None:
+        self._update(self.join_update.offer('error', raw))
 
-    def _on_error_w(self, msg: SignalFrame) -> None:
-        self._update(self.join_update.offer('error_w', msg))
+    def _on_error_w(self, raw: bytes) -> None:
+        self._update(self.join_update.offer('error_w', raw))
 
     # -- core -----------------------------------------------------------------------------
     def _control_ready(self) -> None:
@@ -144,7 +146,7 @@ class ControllerNode(AvcNode):
             k0, frames = self._ready.popleft()
             s_hat = frames['estimate'].taps if self.use_estimate else None
             out = self.core.control(frames['reference'].data, s_hat)
-            self.pub_control.publish(encode_frame(np.hstack((out.y, out.q)), k0, self.fs,
+            self.pub_control.publish(frame_to_cdr(np.hstack((out.y, out.q)), k0, self.fs,
                                                   self._names))
             self._next_control = -1  # wait for update k
 

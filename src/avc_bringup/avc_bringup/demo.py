@@ -130,7 +130,8 @@ def gearbox_rows(cfg: RunConfig, e: np.ndarray, d: np.ndarray) -> tuple[list[str
              f'(required: f_m >= {REQUIRED_DB[0]:g}, 2 f_m >= {REQUIRED_DB[1]:g}, '
              f'3 f_m >= {REQUIRED_DB[2]:g})',
              f'(converged after: end of the first {WINDOW_S} s window, hop 0.05 s, from which '
-             f'every entry stays above its requirement)',
+             f'every entry stays above its requirement; a line cancelled into the sensor noise '
+             f'counts as attenuated down to the noise floor of e, not further)',
              f'  {"segment":<38} {"sensor":<6} {"f_m":>7} {"2 f_m":>7} {"3 f_m":>7}  '
              f'{"meets":<5}  {"converged after":>15}']
     all_ok = True
@@ -225,7 +226,8 @@ def main(argv: list[str] | None = None) -> int:
     e, d = result.e, result.d
     diverged = bool(result.diverged)
     rows += [(f'{label}: diverged', diverged),
-             (f'{label}: broadband attenuation (last 20 %)' + (', all lines' if gearbox else ''),
+             (f'{label}: broadband attenuation (last 20 %)'
+              + (', all lines (4-12 f_m are not in the reference)' if gearbox else ''),
               fmt_db(None if diverged else metrics.attenuation_db(e, d)))]
     t20 = None if diverged else metrics.time_to_db(e, d, cfg.fs)
     if not gearbox:

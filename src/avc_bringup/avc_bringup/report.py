@@ -48,6 +48,9 @@ def lines_of(bag: BagData, run: Any) -> tuple[float | None, list[int], str]:
     try:
         from avc_bringup.pipeline import build_cores
         f_m = float(build_cores(run).plant.mesh_frequency)
+        if run.speed_steps:  # the spectra are taken after the last step: its mesh frequency
+            rpm0 = float(run.plant_options.get('rpm'))
+            f_m *= float(max(run.speed_steps)[1]) / rpm0
         return f_m, [1, 2, 3], 'mesh'
     except Exception:  # a plant without a mesh frequency: nothing marked
         return None, [], ''
@@ -104,14 +107,27 @@ def make_report(bag_path: str | Path, out: str | Path | None = None) -> Path:
                f'{run.fs:g} Hz, control {run.duration_s:g} s after {run.preid_s:g} s of '
                f'pre-identification, seed {run.seed}, mu_w = {run.mu_w:g}', '']
     # -- error vs disturbance ----------------------------------------------------------------
-    fig, ax = plt.subplots(figsize=(9, 3.5))
+    fig, (ax, ax_db) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
     if d is not None:
         ax.plot(t, d[:, 0], lw=0.6, label='d (uncontrolled)', color='0.6')
     ax.plot(t, e[:, 0], lw=0.6, label='e (controlled)', color='C0')
-    ax.set_xlabel('time [s]')
     ax.set_ylabel('signal')
     ax.set_title('error sensor 0: e vs d')
     ax.legend(loc='upper right')
+    if d is not None:
+        # power per 10 ms block, each from its own samples (a running sum would lose the
+        # -250 dB of the FIR benchmark to cancellation)
+        block = max(1, round(0.01 * fs))
+        m = len(e) // block
+        p_e = np.mean(np.square(e[:m * block]).reshape(m, block, -1), axis=(1, 2))
+        p_d = np.mean(np.square(d[:m * block]).reshape(m, block, -1), axis=(1, 2))
+        with np.errstate(divide='ignore', invalid='ignore'):
+            ratio = 10.0 * np.log10(np.maximum(p_e, 1e-300) / p_d)
+        ax_db.plot((np.arange(m) + 1) * block / fs, ratio, lw=0.9, color='C0')
+        ax_db.axhline(-20.0, color='0.5', ls=':', lw=0.8)
+    ax_db.set_ylabel('e² / d² per 10 ms [dB]')
+    ax_db.set_xlabel('time [s]')
+    ax_db.set_title('attenuation over time (all error sensors)')
     fig.tight_layout()
     fig.savefig(out / 'error.png', dpi=110)
     plt.close(fig)
@@ -123,7 +139,13 @@ def make_report(bag_path: str | Path, out: str | Path | None = None) -> Path:
                '(10 log10 of mean e² / mean d²; negative: attenuated)', '']
     # -- spectra --------------------------------------------------------------------------
     f0, orders, label = lines_of(bag, run)
-    half = slice(len(e) // 2, None)
+    # second half of the run, or from the last speed step when that is later (one mesh
+    # frequency in the window)
+    start = len(e) // 2
+    if run is not None and run.speed_steps:
+        start = max(start, run.preid_samples + round(max(run.speed_steps)[0] * run.fs))
+    half = slice(min(start, len(e) - 256), None)
+    span = 'second half of the run' if start == len(e) // 2 else 'after the last speed step'
     nper = min(4096, max(256, len(e[half]) // 4))
     fig, ax = plt.subplots(figsize=(9, 4))
     f, p_e = welch(e[half, 0], fs=fs, nperseg=min(nper, len(e[half])))
@@ -137,8 +159,8 @@ def make_report(bag_path: str | Path, out: str | Path | None = None) -> Path:
             ax.text(h * f0, ax.get_ylim()[1], f'{h}x', color='C3', fontsize=7, va='top')
     ax.set_xlabel('frequency [Hz]')
     ax.set_ylabel('PSD [unit²/Hz]')
-    ax.set_title(f'Welch spectra, second half of the run ({label} lines marked)' if label
-                 else 'Welch spectra, second half of the run')
+    ax.set_title(f'Welch spectra, {span} ({label} lines marked)' if label
+                 else f'Welch spectra, {span}')
     ax.legend()
     fig.tight_layout()
     fig.savefig(out / 'spectra.png', dpi=110)

@@ -12,16 +12,21 @@ Convention (the one of /work/shared/plant/EXPECTED_RESULTS.md, "spectra"):
   f = h f_m (a one-frequency DFT), so on a commensurate segment it equals the FFT bin of
   EXPECTED_RESULTS.md (amplitude = 2|X|/sum w) and otherwise it is the Hann-windowed DTFT at the
   line (scalloping loss < 1.5 dB, none on an exact bin).
-* Attenuation at harmonic h and sensor k: 20 log10(A_d(h f_m) / A_e(h f_m)) [dB], e the
-  controlled error and d the uncontrolled twin (same seed, same noise samples, u = 0).
+* Attenuation at harmonic h and sensor k: 20 log10(A_d(h f_m) / max(A_e(h f_m), floor)) [dB],
+  e the controlled error and d the uncontrolled twin (same seed, same noise samples, u = 0):
+  measured against the noise floor of e (below), so a line cancelled into the sensor noise
+  counts as attenuated to the floor, not further (``floor_limited`` in :class:`HarmonicRow`).
 * The noise floor near a line is the median amplitude over the bins f_m/8 .. f_m/2 on both sides
   of it (no harmonic there); an attenuation is only meaningful while A_e stays above the floor
   (:func:`harmonic_table` reports both). For white sensor noise of std sigma the Hann amplitude
   of a bin has rms 2 sigma sqrt(sum w^2) / sum w ~ 2.45 sigma / sqrt(n) (median ~ 2.0 sigma /
   sqrt(n)): with sigma = 0.002 m/s^2 and n = 4800, about 6e-5 m/s^2. The noise is the same
   realisation in e and d. A narrow-band adaptive controller also cancels the noise component
-  inside a line's bin, so A_e can fall below the floor (e.g. f_m at 500 rpm: 0.0014 m/s^2
-  line, 40 dB attenuation measured); such values mean "line at or below the noise floor".
+  inside a line's bin, so A_e can fall below the floor (e.g. f_m at 500 rpm: a 8.5e-4 m/s^2
+  line, A_e = 6e-6 would read 43 dB): the controller then drives the actuators against the
+  measurement noise, and the vibration itself is only known to be down to the floor. Such a
+  value is reported as the floor-limited figure (21 dB there), the one the acceptance checks
+  use; ``raw_attenuation_db`` keeps 20 log10(A_d / A_e).
 """
 
 from __future__ import annotations
@@ -122,16 +127,29 @@ class HarmonicRow:
     attenuation_db: float
     e_floor: float
 
-    def as_dict(self) -> dict[str, float | int]:
+    @property
+    def floor_limited(self) -> bool:
+        """A_e is below the noise floor of e: the attenuation is a lower bound."""
+        return self.e_amplitude < self.e_floor
+
+    @property
+    def raw_attenuation_db(self) -> float:
+        """20 log10(A_d / A_e), not limited by the floor."""
+        with np.errstate(divide='ignore', invalid='ignore'):
+            return float(20.0 * np.log10(np.float64(self.d_amplitude) / self.e_amplitude))
+
+    def as_dict(self) -> dict[str, float | int | bool]:
         return {'harmonic': self.harmonic, 'frequency_hz': self.frequency_hz,
                 'sensor': self.sensor, 'd_amplitude': self.d_amplitude,
                 'e_amplitude': self.e_amplitude, 'attenuation_db': self.attenuation_db,
-                'e_floor': self.e_floor}
+                'e_floor': self.e_floor, 'floor_limited': self.floor_limited,
+                'raw_attenuation_db': self.raw_attenuation_db}
 
 
 def attenuation_db(e: np.ndarray, d: np.ndarray, fs: float, f_m: float,
                    harmonics: Sequence[int] = (1, 2, 3), window_s: float = 0.5) -> np.ndarray:
-    """(H, K) attenuation 20 log10(A_d / A_e) at h f_m over the steady segment (module doc)."""
+    """(H, K) attenuation 20 log10(A_d / max(A_e, floor)) at h f_m over the steady segment
+    (module doc)."""
     return np.array([[r.attenuation_db for r in row]
                      for row in harmonic_table(e, d, fs, f_m, harmonics, window_s)])
 
@@ -165,7 +183,7 @@ def harmonic_table(e: np.ndarray, d: np.ndarray, fs: float, f_m: float,
     for i, h in enumerate(harmonics):
         floor = noise_floor(es, freqs[i], f_m, fs)
         with np.errstate(divide='ignore'):
-            att = 20.0 * np.log10(a_d[i] / a_e[i])
+            att = 20.0 * np.log10(a_d[i] / np.maximum(a_e[i], floor))
         rows.append([HarmonicRow(int(h), float(freqs[i]), k, float(a_d[i, k]), float(a_e[i, k]),
                                  float(att[k]), float(floor[k])) for k in range(e.shape[1])])
     return rows

@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import array
 import math
+import struct
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -94,21 +96,26 @@ class PathEstimate:
         return self.valid_from
 
 
-def stamp(first_sample: int, fs: float) -> Time:
-    """Return the builtin_interfaces/Time of sample ``first_sample`` at rate ``fs``.
-
-    Integer arithmetic where fs is integral, so that stamps are exact for any run length.
-
-    :param first_sample: sample index (>= 0).
-    :param fs: sample rate [Hz] (> 0).
-    """
+def stamp_parts(first_sample: int, fs: float) -> tuple[int, int]:
+    """(sec, nanosec) of sample ``first_sample`` at rate ``fs``: integer arithmetic where fs is
+    integral, so that stamps are exact for any run length."""
     if float(fs).is_integer():
         sec, rem = divmod(int(first_sample), int(fs))
         nanosec = (rem * 1_000_000_000) // int(fs)
     else:
         t_ns = round(first_sample * 1e9 / fs)
         sec, nanosec = divmod(t_ns, 1_000_000_000)
-    return Time(sec=int(sec), nanosec=int(nanosec))
+    return int(sec), int(nanosec)
+
+
+def stamp(first_sample: int, fs: float) -> Time:
+    """Return the builtin_interfaces/Time of sample ``first_sample`` at rate ``fs``.
+
+    :param first_sample: sample index (>= 0).
+    :param fs: sample rate [Hz] (> 0).
+    """
+    sec, nanosec = stamp_parts(first_sample, fs)
+    return Time(sec=sec, nanosec=nanosec)
 
 
 def encode_frame(samples: np.ndarray, first_sample: int, fs: float,
@@ -158,17 +165,20 @@ def check_frame(frame: Frame, channels: int | None = None, fs: float | None = No
         raise FrameError('rate', f'sample rate {frame.fs} Hz, expected {fs} Hz')
 
 
-def decode_frame(msg: SignalFrame, channels: int | None = None, fs: float | None = None,
+def decode_frame(msg: SignalFrame | bytes, channels: int | None = None, fs: float | None = None,
                  length: int | None = None) -> Frame:
     """Decode and validate a SignalFrame.
 
-    :param msg: the message (or any object with the same fields).
+    :param msg: the message (or any object with the same fields), or its serialized CDR bytes
+        (a ``raw=True`` subscription: no Python message is built, see :func:`frame_to_cdr`).
     :param channels: expected C (None: any).
     :param fs: expected sample rate [Hz] (None: any positive rate).
     :param length: expected N (None: any N >= 1).
     :return: the frame, with a read-only (N, C) view of the samples.
     :raises FrameError: naming what is wrong (reason in :data:`REASONS`).
     """
+    if isinstance(msg, (bytes, bytearray, memoryview)):
+        msg = _FrameFields.from_cdr(msg)
     c = int(msg.channels)
     if c < 1:
         raise FrameError('channels', f'channels = {c}, must be >= 1')
@@ -217,18 +227,20 @@ def encode_secondary_path(taps: np.ndarray, valid_from: int, fs: float, frame_id
     return m
 
 
-def decode_secondary_path(msg: SecondaryPath, sensors: int | None = None,
+def decode_secondary_path(msg: SecondaryPath | bytes, sensors: int | None = None,
                           actuators: int | None = None, fs: float | None = None,
                           taps: int | None = None) -> PathEstimate:
     """Decode and validate a SecondaryPath message.
 
-    :param msg: the message.
+    :param msg: the message, or its serialized CDR bytes (see :func:`secondary_path_to_cdr`).
     :param sensors: expected K (None: any).
     :param actuators: expected J (None: any).
     :param fs: expected sample rate [Hz] (None: any).
     :param taps: expected L (None: any).
     :raises FrameError: naming what is wrong.
     """
+    if isinstance(msg, (bytes, bytearray, memoryview)):
+        msg = _PathFields.from_cdr(msg)
     shape = (int(msg.sensors), int(msg.actuators), int(msg.taps))
     if min(shape) < 1:
         raise FrameError('channels', f'shape (K, J, L) = {shape}, every size must be >= 1')
@@ -249,3 +261,161 @@ def decode_secondary_path(msg: SecondaryPath, sensors: int | None = None,
     data = data.reshape(shape)
     data.flags.writeable = False
     return PathEstimate(valid_from=int(msg.valid_from), fs=rate, taps=data)
+
+
+# -- serialized (CDR) fast path -------------------------------------------------------------
+# rclpy can publish bytes and deliver bytes (``raw=True``). Building a Python message costs
+# a Header, a Time and a SignalFrame __init__ plus rclpy's conversion to C, about a third of
+# a node's CPU per frame on this project's graphs; the CDR layout of these two flat messages is
+# simple (XCDR1, as rmw_fastrtps and rosbags write it: 4-byte encapsulation header, then
+# fields aligned to their size relative to the payload start), so the codecs here write and
+# read it directly; rclpy reads these bytes back as the same message (test_frames.py).
+
+_CDR_LE = b'\x00\x01\x00\x00'  # encapsulation: CDR, little endian
+
+
+class _CdrWriter:
+    """Append-only little-endian CDR payload."""
+
+    def __init__(self) -> None:
+        self.buf = bytearray(_CDR_LE)
+
+    def align(self, size: int) -> None:
+        pad = -(len(self.buf) - 4) % size
+        if pad:
+            self.buf.extend(bytes(pad))
+
+    def pack(self, fmt: str, size: int, *values: Any) -> None:
+        self.align(size)
+        self.buf.extend(struct.pack('<' + fmt, *values))
+
+    def string(self, text: str) -> None:
+        data = text.encode() + b'\x00'
+        self.pack('I', 4, len(data))
+        self.buf.extend(data)
+
+    def doubles(self, arr: np.ndarray) -> None:
+        self.pack('I', 4, arr.size)
+        self.align(8)
+        self.buf.extend(arr.tobytes())
+
+
+class _CdrReader:
+    """Sequential CDR payload reader; malformed input raises FrameError('length')."""
+
+    def __init__(self, raw: bytes | bytearray | memoryview, what: str) -> None:
+        self.raw = raw if isinstance(raw, bytes) else bytes(raw)
+        self.what = what
+        if len(self.raw) < 4 or self.raw[1] not in (0, 1):
+            raise FrameError('length', f'{what}: not a CDR message ({len(self.raw)} bytes)')
+        self.order = '<' if self.raw[1] == 1 else '>'
+        self.off = 4
+
+    def unpack(self, fmt: str, size: int) -> tuple[Any, ...]:
+        self.off += -(self.off - 4) % size
+        try:
+            values = struct.unpack_from(self.order + fmt, self.raw, self.off)
+        except struct.error:
+            raise FrameError('length', f'{self.what}: truncated CDR message '
+                             f'({len(self.raw)} bytes)') from None
+        self.off += struct.calcsize(fmt)
+        return values
+
+    def string(self) -> str:
+        (n,) = self.unpack('I', 4)
+        if n < 1 or self.off + n > len(self.raw):
+            raise FrameError('length', f'{self.what}: bad string length {n} in CDR message')
+        text = self.raw[self.off:self.off + n - 1].decode(errors='replace')
+        self.off += n
+        return text
+
+    def doubles(self) -> np.ndarray:
+        (n,) = self.unpack('I', 4)
+        self.off += -(self.off - 4) % 8
+        if self.off + 8 * n > len(self.raw):
+            raise FrameError('length', f'{self.what}: {n} values announced, '
+                             f'{(len(self.raw) - self.off) // 8} present')
+        return np.frombuffer(self.raw, dtype=self.order + 'f8', count=n, offset=self.off)
+
+
+@dataclass(frozen=True)
+class _Header:
+    frame_id: str
+
+
+@dataclass(frozen=True)
+class _FrameFields:
+    """The fields of a SignalFrame read from CDR (what decode_frame reads of a message)."""
+
+    header: _Header
+    first_sample: int
+    sample_rate: float
+    channels: int
+    channel_names: tuple[str, ...]
+    data: np.ndarray
+
+    @classmethod
+    def from_cdr(cls, raw: bytes | bytearray | memoryview) -> _FrameFields:
+        r = _CdrReader(raw, 'SignalFrame')
+        r.unpack('iI', 4)  # header.stamp: first_sample / fs, redundant
+        frame_id = r.string()
+        first_sample, rate = r.unpack('Qd', 8)
+        (channels,) = r.unpack('I', 4)
+        (count,) = r.unpack('I', 4)
+        names = tuple(r.string() for _ in range(min(count, 4096)))
+        return cls(_Header(frame_id), first_sample, rate, channels, names, r.doubles())
+
+
+@dataclass(frozen=True)
+class _PathFields:
+    """The fields of a SecondaryPath read from CDR."""
+
+    valid_from: int
+    sample_rate: float
+    sensors: int
+    actuators: int
+    taps: int
+    data: np.ndarray
+
+    @classmethod
+    def from_cdr(cls, raw: bytes | bytearray | memoryview) -> _PathFields:
+        r = _CdrReader(raw, 'SecondaryPath')
+        r.unpack('iI', 4)
+        r.string()
+        valid_from, rate = r.unpack('Qd', 8)
+        sensors, actuators, taps = r.unpack('III', 4)
+        return cls(valid_from, rate, sensors, actuators, taps, r.doubles())
+
+
+def frame_to_cdr(samples: np.ndarray, first_sample: int, fs: float,
+                 channel_names: Sequence[str] = (), frame_id: str = '') -> bytes:
+    """:func:`encode_frame`, serialized: the CDR bytes of the SignalFrame, for
+    ``publisher.publish(bytes)`` (same arguments and checks)."""
+    arr = np.ascontiguousarray(samples, dtype=np.float64)
+    if arr.ndim != 2:
+        raise ValueError(f'a frame must be an (N, C) array, got shape {arr.shape}')
+    if channel_names and len(channel_names) != arr.shape[1]:
+        raise ValueError(f'{len(channel_names)} channel names for {arr.shape[1]} channels')
+    w = _CdrWriter()
+    w.pack('iI', 4, *stamp_parts(first_sample, fs))
+    w.string(frame_id)
+    w.pack('QdI', 8, int(first_sample), float(fs), arr.shape[1])
+    w.pack('I', 4, len(channel_names))
+    for name in channel_names:
+        w.string(name)
+    w.doubles(arr)
+    return bytes(w.buf)
+
+
+def secondary_path_to_cdr(taps: np.ndarray, valid_from: int, fs: float,
+                          frame_id: str = '') -> bytes:
+    """:func:`encode_secondary_path`, serialized (CDR bytes of the SecondaryPath)."""
+    arr = np.ascontiguousarray(taps, dtype=np.float64)
+    if arr.ndim != 3:
+        raise ValueError(f'a secondary path must be a (K, J, L) array, got shape {arr.shape}')
+    w = _CdrWriter()
+    w.pack('iI', 4, *stamp_parts(valid_from, fs))
+    w.string(frame_id)
+    w.pack('QdIII', 8, int(valid_from), float(fs), *arr.shape)
+    w.doubles(arr)
+    return bytes(w.buf)

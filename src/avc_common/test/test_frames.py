@@ -14,6 +14,8 @@ from avc_common.frames import (
     decode_secondary_path,
     encode_frame,
     encode_secondary_path,
+    frame_to_cdr,
+    secondary_path_to_cdr,
     stamp,
 )
 from avc_interfaces.msg import SecondaryPath, SignalFrame
@@ -98,3 +100,52 @@ def test_secondary_path_refusals() -> None:
     with pytest.raises(FrameError) as info:
         decode_secondary_path(msg)
     assert info.value.reason == 'length'
+
+
+@pytest.mark.parametrize('shape, names, frame_id, first', [
+    ((10, 2), ('a', 'b'), '', 0), ((100, 1), (), 'gearbox', 123_456_789),
+    ((1, 3), ('s3', 'reference_long_name', 'x'), 'rig/α', 7), ((0, 2), (), '', 5)])
+def test_frame_to_cdr_equals_rclpy_serialization(shape, names, frame_id, first) -> None:
+    x = np.random.default_rng(3).standard_normal(shape)
+    raw = frame_to_cdr(x, first, 10_000.0, names, frame_id)
+    msg = encode_frame(x, first, 10_000.0, names, frame_id)
+    # rclpy reads our bytes as the message (the padding bytes rmw leaves uninitialised, so the
+    # comparison is field by field), and we read rclpy's
+    assert deserialize_message(raw, SignalFrame) == msg
+    assert len(raw) == len(serialize_message(msg))
+    if shape[0]:
+        via_bytes, via_msg = decode_frame(raw), decode_frame(serialize_message(msg))
+        assert via_bytes.first_sample == first and via_bytes.channel_names == tuple(names)
+        assert via_bytes.frame_id == frame_id == via_msg.frame_id
+        np.testing.assert_array_equal(via_bytes.data, x)
+        assert not via_bytes.data.flags.writeable
+
+
+def test_secondary_path_to_cdr_equals_rclpy_serialization() -> None:
+    taps = np.random.default_rng(4).standard_normal((2, 2, 32))
+    raw = secondary_path_to_cdr(taps, 300, 10_000.0, 'spid')
+    msg = encode_secondary_path(taps, 300, 10_000.0, 'spid')
+    assert deserialize_message(raw, SecondaryPath) == msg
+    for est in (decode_secondary_path(raw, 2, 2, 10_000.0, 32),
+                decode_secondary_path(serialize_message(msg), 2, 2, 10_000.0, 32)):
+        assert est.valid_from == 300
+        np.testing.assert_array_equal(est.taps, taps)
+
+
+@pytest.mark.parametrize('cut', [0, 3, 20, 60, -8, -1])
+def test_decode_refuses_truncated_cdr(cut) -> None:
+    raw = frame_to_cdr(np.ones((10, 2)), 0, 10_000.0, ('a', 'b'))
+    with pytest.raises(FrameError) as err:
+        decode_frame(raw[:cut])
+    assert err.value.reason == 'length' and 'SignalFrame' in str(err.value)
+
+
+def test_decode_cdr_validates_like_messages() -> None:
+    bad = np.ones((10, 2))
+    bad[3, 1] = np.nan
+    with pytest.raises(FrameError) as err:
+        decode_frame(frame_to_cdr(bad, 0, 10_000.0))
+    assert err.value.reason == 'non-finite'
+    with pytest.raises(FrameError) as err:
+        decode_frame(frame_to_cdr(np.ones((10, 2)), 0, 10_000.0), channels=3)
+    assert err.value.reason == 'channels'

@@ -38,7 +38,7 @@ from rclpy.duration import Duration
 from rosgraph_msgs.msg import Clock
 
 from avc_common.config import ConfigError, param
-from avc_common.frames import encode_frame, stamp
+from avc_common.frames import FrameError, decode_frame, frame_to_cdr, stamp
 from avc_common.node_base import AvcNode, run_node
 from avc_common.qos import LOCKSTEP
 from avc_interfaces.msg import SignalFrame
@@ -149,8 +149,9 @@ class PlantNode(AvcNode):
         self.join = self.make_join('drive', frame_size=self.n, fs=self.fs,
                                    paced=cfg.mode == 'free')
         self.join.add_input('drive', self.plant.num_actuators)
+        # raw=True: CDR bytes, decoded by avc_common.frames (no Python message is built)
         self.sub_drive = self.create_subscription(SignalFrame, 'actuator/drive', self._on_drive,
-                                                  LOCKSTEP)
+                                                  LOCKSTEP, raw=True)
         self._names = {key: [f'{key[0]}{c}' for c in range(count)] for key, count in (
             ('x', self.plant.num_references), ('e', self.plant.num_errors))}
         self._frame_timer = None
@@ -244,11 +245,16 @@ class PlantNode(AvcNode):
                         f'{self.join.status()}; last refusal: {self.join.last_refusal or "none"}')
 
     # -- frames ---------------------------------------------------------------------------
-    def _on_drive(self, msg: SignalFrame) -> None:
-        t_ref = self._t_ref.pop(msg.first_sample, None)
+    def _on_drive(self, raw: bytes) -> None:
+        try:
+            frame = decode_frame(raw)
+        except FrameError as err:
+            self.join.refuse('drive', err)
+            return
+        t_ref = self._t_ref.pop(frame.first_sample, None)
         if t_ref is not None:
             self.round_trips.append(time.perf_counter() - t_ref)
-        for _, frames in self.join.offer('drive', msg):
+        for _, frames in self.join.offer('drive', frame):
             self._step(frames['drive'].data)
 
     def _on_tick(self) -> None:
@@ -266,7 +272,7 @@ class PlantNode(AvcNode):
             self.plant.set_speed(rpm)
             self.get_logger().info(f'speed step to {rpm} rpm at sample {k0}')
         x = self.plant.reference(self.n)
-        self.pub_ref.publish(encode_frame(x, k0, self.fs, self._names['x'], self.cfg.frame_id))
+        self.pub_ref.publish(frame_to_cdr(x, k0, self.fs, self._names['x'], self.cfg.frame_id))
         self._t_ref[k0] = time.perf_counter()
         if len(self._t_ref) > 1000:  # drive frames that never came (free mode, misses)
             self._t_ref.pop(next(iter(self._t_ref)))
@@ -278,9 +284,9 @@ class PlantNode(AvcNode):
         out = self.plant.step(u)
         self._u_last = u
         fid = self.cfg.frame_id
-        self.pub_err.publish(encode_frame(out.error, k0, self.fs, self._names['e'], fid))
+        self.pub_err.publish(frame_to_cdr(out.error, k0, self.fs, self._names['e'], fid))
         if out.disturbance is not None:
-            self.pub_dist.publish(encode_frame(out.disturbance, k0, self.fs, (), fid))
+            self.pub_dist.publish(frame_to_cdr(out.disturbance, k0, self.fs, (), fid))
         self.frame += 1
         self.counters['frames'] += 1
         self.pub_clock.publish(Clock(clock=stamp(self.frame * self.n, self.fs)))

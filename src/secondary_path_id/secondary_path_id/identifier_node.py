@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from avc_common.config import param
-from avc_common.frames import encode_frame, encode_secondary_path
+from avc_common.frames import frame_to_cdr, secondary_path_to_cdr
 from avc_common.node_base import AvcNode, run_node
 from avc_common.qos import ESTIMATE, LOCKSTEP
 from avc_interfaces.msg import SecondaryPath, SignalFrame
@@ -62,8 +62,10 @@ class IdentifierNode(AvcNode):
         self.pub_probe = self.create_publisher(SignalFrame, 'spid/probe', LOCKSTEP)
         self.pub_error_w = self.create_publisher(SignalFrame, 'spid/error_w', LOCKSTEP)
         self.pub_estimate = self.create_publisher(SecondaryPath, 'spid/estimate', ESTIMATE)
-        sub_e = self.create_subscription(SignalFrame, 'plant/error', self._on_error, LOCKSTEP)
-        sub_c = self.create_subscription(SignalFrame, 'anc/control', self._on_control, LOCKSTEP)
+        sub_e = self.create_subscription(SignalFrame, 'plant/error', self._on_error, LOCKSTEP,
+                                         raw=True)  # CDR bytes, decoded by the join
+        sub_c = self.create_subscription(SignalFrame, 'anc/control', self._on_control, LOCKSTEP,
+                                         raw=True)
         self.wait_for_peers({  # both sides of every match (see the controller node)
             'plant/error publishers': (sub_e.get_publisher_count, 1),
             'anc/control publishers': (sub_c.get_publisher_count, 1),
@@ -80,19 +82,19 @@ class IdentifierNode(AvcNode):
             self.monitor_decimation = value
 
     def _start(self) -> None:
-        self.pub_estimate.publish(encode_secondary_path(self.core.s_hat, 0, self.fs))
+        self.pub_estimate.publish(secondary_path_to_cdr(self.core.s_hat, 0, self.fs))
         self._publish_probe(0)
 
     def _publish_probe(self, k0: int) -> None:
         v = self.core.probe(self.n)
         self._probes[k0] = v
-        self.pub_probe.publish(encode_frame(v, k0, self.fs, self._names['probe']))
+        self.pub_probe.publish(frame_to_cdr(v, k0, self.fs, self._names['probe']))
 
-    def _on_error(self, msg: SignalFrame) -> None:
-        self._update(self.join.offer('error', msg))
+    def _on_error(self, raw: bytes) -> None:
+        self._update(self.join.offer('error', raw))
 
-    def _on_control(self, msg: SignalFrame) -> None:
-        self._update(self.join.offer('control', msg))
+    def _on_control(self, raw: bytes) -> None:
+        self._update(self.join.offer('control', raw))
 
     def _update(self, done: list[tuple[int, dict[str, Any]]]) -> None:
         j = self.cfg.num_actuators
@@ -103,10 +105,10 @@ class IdentifierNode(AvcNode):
                 return
             q = np.array(frames['control'].data[:, j:])  # contiguous, as the pipeline's q
             out = self.core.update(frames['error'].data, v, q)
-            self.pub_error_w.publish(encode_frame(np.hstack((out.e_w, out.e_s)), k0, self.fs,
+            self.pub_error_w.publish(frame_to_cdr(np.hstack((out.e_w, out.e_s)), k0, self.fs,
                                                   self._names['error_w']))
             nxt = k0 + self.n
-            self.pub_estimate.publish(encode_secondary_path(self.core.s_hat, nxt, self.fs))
+            self.pub_estimate.publish(secondary_path_to_cdr(self.core.s_hat, nxt, self.fs))
             self._publish_probe(nxt)
             self.counters['frames'] += 1
             gain = float(np.mean(self.core.gain))
