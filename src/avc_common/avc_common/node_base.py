@@ -25,6 +25,7 @@ under cProfile and writes ``DIR/<node name>.prof`` when it ends (a development a
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from collections import Counter
@@ -101,9 +102,18 @@ class AvcNode(Node):
         :param name: the join's name in diagnostics and log lines.
         :param kwargs: FrameJoin arguments.
         """
+        logged: dict[tuple[str, str], list[float]] = {}
+
         def refuse(inp: str, reason: str, message: str) -> None:
-            self.get_logger().warning(f'{name}: refused a frame on {inp!r} ({reason}): {message}',
-                                      throttle_duration_sec=1.0)
+            # throttled per input and reason (not per call site, as rclpy's throttle is): the
+            # first ten refusals of each kind are logged, then at most one a second
+            now = time.monotonic()
+            seen = logged.setdefault((inp, reason), [0, -math.inf])
+            if seen[0] < 10 or now - seen[1] >= 1.0:
+                seen[0] += 1
+                seen[1] = now
+                self.get_logger().warning(f'{name}: refused a frame on {inp!r} ({reason}): '
+                                          f'{message}')
 
         join = FrameJoin(on_refuse=refuse, **kwargs)
         self._joins[name] = join
@@ -130,6 +140,8 @@ class AvcNode(Node):
         values: dict[str, Any] = dict(self.counters)
         for name, join in self._joins.items():
             values.update({f'{name}/{k}': v for k, v in join.status().items()})
+            if join.last_refusal:
+                values[f'{name}/last_refusal'] = join.last_refusal
         return values
 
     def diagnostic_level(self) -> bytes:
