@@ -148,3 +148,59 @@ def test_lockstep_stall_is_reported_not_a_hang(ros, procs, tmp_path) -> None:
     assert p.returncode == 1 and len(drv.refs) == 1
     log = procs.log('plant')
     assert 'stalled: no actuator/drive frame 0' in log and 'Traceback' not in log
+
+
+@pytest.mark.timeout(120)
+def test_gearbox_node_publishes_states_true_path_and_state_diagnostics(ros, procs,
+                                                                      tmp_path) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.qos import QoSProfile
+
+    from avc_common.frames import decode_secondary_path
+    from avc_common.qos import ESTIMATE
+    from avc_interfaces.msg import SecondaryPath, SignalFrame
+    from gear_plant_sim.factory import make_plant
+
+    frames, n = 30, 100
+    params = write_params(tmp_path / 'plant.yaml', plant='gearbox', frame_size=n, fs=FS,
+                          duration_s=frames * n / FS, publish_states=True, true_path_taps=64,
+                          speed_steps='[[0.15, 1000.0]]', seed=3)
+    node = ros.node('gearbox_echo')
+    pub = node.create_publisher(SignalFrame, 'actuator/drive', LOCKSTEP)
+    states, paths, diags = [], [], []
+
+    def on_ref(msg) -> None:
+        f = decode_frame(msg)
+        pub.publish(encode_frame(np.zeros((f.length, 2)), f.first_sample, f.fs))
+
+    node.create_subscription(SignalFrame, 'plant/reference', on_ref, LOCKSTEP)
+    node.create_subscription(SignalFrame, 'plant/error', lambda m: None, LOCKSTEP)
+    node.create_subscription(SignalFrame, 'plant/states', lambda m: states.append(decode_frame(m)),
+                             LOCKSTEP)
+    node.create_subscription(SecondaryPath, 'plant/true_path',
+                             lambda m: paths.append(decode_secondary_path(m)), ESTIMATE)
+    node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: diags.extend(
+        {kv.key: kv.value for kv in s.values} for s in m.status if s.hardware_id == 'plant'),
+        QoSProfile(depth=50))
+    p = procs.start('plant', plant_cmd(params))
+    ros.spin_until(lambda: p.poll() is not None, 60, 'the gearbox plant to finish')
+    assert p.returncode == 0, procs.log('plant')
+    ros.spin_until(lambda: len(states) == frames and len(paths) == 2
+                   and any('mesh_force_mean_N' in d for d in diags), 10, 'states and paths')
+    assert states[0].channel_names[:2] == ('mesh_force', 'contact')
+    assert [f.first_sample for f in states] == [k * n for k in range(frames)]
+    # the same states and linearised paths as the core in-process (zero drive)
+    core = make_plant('gearbox', fs=FS, seed=3)
+    want_paths = [core.secondary_path(64)]
+    for k in range(frames):
+        if k * n == 1500:
+            core.set_speed(1000.0)
+            want_paths.append(core.secondary_path(64))
+        core.reference(n)
+        out = core.step(np.zeros((n, 2)))
+        np.testing.assert_array_equal(states[k].data[:, 0], out.extras['mesh_force'][:, 0])
+    assert [e.valid_from for e in paths] == [0, 1500]
+    for got, want in zip(paths, want_paths, strict=True):
+        np.testing.assert_array_equal(got.taps, want)
+    last = next(d for d in reversed(diags) if 'mesh_force_mean_N' in d)
+    assert float(last['mesh_force_mean_N']) > 0 and 0 <= float(last['contact_loss_fraction']) <= 1

@@ -38,11 +38,25 @@ from rclpy.duration import Duration
 from rosgraph_msgs.msg import Clock
 
 from avc_common.config import ConfigError, param
-from avc_common.frames import FrameError, decode_frame, frame_to_cdr, stamp
+from avc_common.frames import (
+    FrameError,
+    decode_frame,
+    frame_to_cdr,
+    secondary_path_to_cdr,
+    stamp,
+)
 from avc_common.node_base import AvcNode, run_node
-from avc_common.qos import LOCKSTEP
-from avc_interfaces.msg import SignalFrame
+from avc_common.qos import ESTIMATE, LOCKSTEP
+from avc_interfaces.msg import SecondaryPath, SignalFrame
 from gear_plant_sim.factory import PLANTS, make_plant
+
+#: plant/states channels: PlantFrame.extras key -> channel names (the gearbox's, SPEC.md).
+STATE_CHANNELS = {
+    'mesh_force': ('mesh_force',), 'contact': ('contact',),
+    'mesh_deflection': ('mesh_deflection',),
+    'housing_disp': ('housing_y_S1R', 'housing_y_S1B', 'housing_y_S2R', 'housing_y_S2B'),
+    'actuator_disp': ('actuator_disp_1', 'actuator_disp_2'),
+}
 
 #: Node parameters that are also FirBenchmarkConfig fields (passed to the core).
 FIR_OPTIONS = ('tone_hz', 'amplitude', 'ref_noise_std', 'meas_noise_std')
@@ -99,6 +113,13 @@ class PlantNodeConfig:
     disturbance_subscribers: int = param(0, 'subscribers of plant/disturbance to wait for (a tap '
                                          'or a recorder)', lo=0, hi=100, read_only=True)
     frame_id: str = param('plant', 'header.frame_id of the published frames', read_only=True)
+    publish_states: bool = param(False, 'also publish plant/states every frame: the internal '
+                                 'states of a plant that has them (gearbox: mesh force, contact '
+                                 'state, mesh deflection, housing and actuator displacements)',
+                                 read_only=True)
+    true_path_taps: int = param(128, 'taps of the linearised secondary path published on '
+                                'plant/true_path (at the start and after each speed step, for '
+                                'evaluation; 0: not published)', lo=0, hi=4096, read_only=True)
     monitor_decimation: int = param(10, 'frames per monitor/* sample', lo=1, hi=1_000_000)
 
 
@@ -125,6 +146,41 @@ class PowerWindow:
         return out
 
 
+class StateStats:
+    """Plant states between two /diagnostics messages: mesh force, contact, displacements."""
+
+    def __init__(self) -> None:
+        self.samples = self.gap = 0
+        self.force_max = -math.inf
+        self.force_sum = 0.0
+        self.disp2 = np.zeros(4)
+
+    def add(self, extras: dict[str, np.ndarray]) -> None:
+        """Accumulate one frame's extras (those the plant has)."""
+        if 'mesh_force' in extras:
+            force = np.asarray(extras['mesh_force'], dtype=float)
+            self.force_max = max(self.force_max, float(force.max()))
+            self.force_sum += float(force.sum())
+            self.samples += force.size
+        if 'contact' in extras:
+            self.gap += int(np.count_nonzero(np.asarray(extras['contact']) == 0))
+        if 'housing_disp' in extras:
+            self.disp2 += np.sum(np.square(extras['housing_disp']), axis=0)
+
+    def pop(self) -> dict[str, Any]:
+        """Diagnostics values of the window (empty for a plant without states); restart."""
+        if not self.samples:
+            return {}
+        rms = np.sqrt(self.disp2 / self.samples)
+        out = {'mesh_force_mean_N': round(self.force_sum / self.samples, 3),
+               'mesh_force_max_N': round(self.force_max, 3),
+               'contact_loss_fraction': round(self.gap / self.samples, 6)}
+        out.update({f'housing_y_rms_{name}_m': f'{v:.3e}'
+                    for name, v in zip(('S1R', 'S1B', 'S2R', 'S2B'), rms, strict=True)})
+        self.__init__()
+        return out
+
+
 class PlantNode(AvcNode):
     """A plant core behind the plant/* and actuator/drive topics; see the module docstring."""
 
@@ -146,6 +202,13 @@ class PlantNode(AvcNode):
         self.pub_err = self.create_publisher(SignalFrame, 'plant/error', LOCKSTEP)
         self.pub_dist = self.create_publisher(SignalFrame, 'plant/disturbance', LOCKSTEP)
         self.pub_clock = self.create_publisher(Clock, '/clock', 10)
+        self.pub_states = (self.create_publisher(SignalFrame, 'plant/states', LOCKSTEP)
+                           if cfg.publish_states else None)
+        self.pub_true_path = (self.create_publisher(SecondaryPath, 'plant/true_path', ESTIMATE)
+                              if cfg.true_path_taps and hasattr(self.plant, 'secondary_path')
+                              else None)
+        self._state_stats = StateStats()
+        self._publish_true_path(0)  # transient local: late joiners get the one in force
         self.join = self.make_join('drive', frame_size=self.n, fs=self.fs,
                                    paced=cfg.mode == 'free')
         self.join.add_input('drive', self.plant.num_actuators)
@@ -271,6 +334,7 @@ class PlantNode(AvcNode):
             rpm = self._speed_at.pop(0)[1]
             self.plant.set_speed(rpm)
             self.get_logger().info(f'speed step to {rpm} rpm at sample {k0}')
+            self._publish_true_path(k0)
         x = self.plant.reference(self.n)
         self.pub_ref.publish(frame_to_cdr(x, k0, self.fs, self._names['x'], self.cfg.frame_id))
         self._t_ref[k0] = time.perf_counter()
@@ -285,6 +349,8 @@ class PlantNode(AvcNode):
         self._u_last = u
         fid = self.cfg.frame_id
         self.pub_err.publish(frame_to_cdr(out.error, k0, self.fs, self._names['e'], fid))
+        if out.extras:
+            self._publish_states(out.extras, k0)
         if out.disturbance is not None:
             self.pub_dist.publish(frame_to_cdr(out.disturbance, k0, self.fs, (), fid))
         self.frame += 1
@@ -324,6 +390,24 @@ class PlantNode(AvcNode):
                     f'p50 {p50:.3f} ms, p99 {p99:.3f} ms; last frames acknowledged in '
                     f'{t_ack:.3f} s')
 
+    def _publish_true_path(self, k0: int) -> None:
+        """The plant's linearised secondary path, in force from sample k0 (evaluation only)."""
+        if self.pub_true_path is not None:
+            taps = self.plant.secondary_path(self.cfg.true_path_taps)
+            self.pub_true_path.publish(secondary_path_to_cdr(taps, k0, self.fs,
+                                                             self.cfg.frame_id))
+
+    def _publish_states(self, extras: dict[str, np.ndarray], k0: int) -> None:
+        keys = [key for key in STATE_CHANNELS if key in extras]
+        if not keys:
+            return
+        self._state_stats.add(extras)
+        if self.pub_states is not None:
+            names = [name for key in keys for name in STATE_CHANNELS[key]]
+            data = np.hstack([np.asarray(extras[key], dtype=float).reshape(self.n, -1)
+                              for key in keys])
+            self.pub_states.publish(frame_to_cdr(data, k0, self.fs, names, self.cfg.frame_id))
+
     def round_trip_ms(self) -> tuple[float, float]:
         """Median and 99th percentile of reference[k] -> drive[k] [ms] (nan before any)."""
         if not self.round_trips:
@@ -335,6 +419,7 @@ class PlantNode(AvcNode):
         """The node's counters plus the frame round-trip percentiles [ms]."""
         values = super().diagnostic_values()
         values['missed_frames'] = self.counters['missed_frames']
+        values.update(self._state_stats.pop())
         if self.round_trips:
             values['round_trip_p50_ms'], values['round_trip_p99_ms'] = self.round_trip_ms()
         return values
