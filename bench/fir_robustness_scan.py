@@ -12,8 +12,9 @@ gate opened and the watchdog resets. Prints a table and writes bench/out/fir_rob
     ./avc python bench/fir_robustness_scan.py --scenario preid --scenario harmonics
 
 Scenarios: 'base' (pure 500 Hz tone), 'preid' (0.05 s of offline pre-identification),
-'harmonics' (harmonics (2, 0.5), (3, 0.3) and broadband reference noise 0.1), 'sign-flip' and
-'delay6' (secondary-path change at 1 s of a 2 s run; metrics over the last 0.5 s).
+'harmonics' (harmonics (2, 0.5), (3, 0.3) and broadband reference noise 0.1), 'sign-flip',
+'delay6', 'gain0.3' and 'gain3' (secondary-path change at 1 s of a 2 s run: -S, 6 extra samples
+of delay, 0.3 S, 3 S; metrics over the last 0.5 s).
 At most two worker processes (--jobs).
 """
 
@@ -46,8 +47,10 @@ SCENARIOS = {
     'harmonics': {'harmonics': ((2, 0.5), (3, 0.3)), 'ref_noise_std': 0.1},
     'sign-flip': {'duration_s': 2.0, 'change_at_s': 1.0, 'change': 'sign-flip'},
     'delay6': {'duration_s': 2.0, 'change_at_s': 1.0, 'change': 'delay6'},
+    'gain0.3': {'duration_s': 2.0, 'change_at_s': 1.0, 'change': 'gain0.3'},
+    'gain3': {'duration_s': 2.0, 'change_at_s': 1.0, 'change': 'gain3'},
 }
-TAIL = {'sign-flip': 0.25, 'delay6': 0.25}  # last 0.5 s of 2 s
+TAIL = {name: 0.25 for name, sc in SCENARIOS.items() if 'change_at_s' in sc}  # last 0.5 s of 2
 FORCE_LIMIT = 200.0
 
 

@@ -1,5 +1,7 @@
 """Reproduce the paper's Sec. 4.3 benchmark (Figs. 14, 16, 17) and measure the cores' speed.
 
+(The speed table comes from bench/core_speed.py, which also runs on its own.)
+
     ./avc python bench/paper_benchmark.py [--seeds 10] [--out bench/out] [--skip-speed]
 
 Writes PNG plots (fig14_mu_w.png, fig16_variance.png, fig17_s_hat.png), prints the tables and
@@ -25,7 +27,9 @@ import numpy as np
 
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
-from avc_bringup.pipeline import RunConfig, build_cores, run
+import core_speed  # bench/core_speed.py (this directory is on sys.path when run as a script)
+
+from avc_bringup.pipeline import RunConfig, run
 from avc_bringup.reference_loop import LoopParams, run_loop
 
 VARIANCES = (0.001, 0.01, 0.1)
@@ -86,53 +90,23 @@ def _median(values: list[float | None]) -> float | None:
 
 
 def speed_table(repeats: int = 3) -> list[dict[str, Any]]:
-    """Samples/s of controller + identifier cores (modified), and of the per-sample loop."""
+    """Samples/s of controller + identifier cores (modified; bench/core_speed.py, median of
+    ``repeats``), and of the per-sample reference loop."""
     rows = []
-    for shape in ((1, 1, 1), (2, 2, 2)):
-        for frame in (1, 10, 100):
-            rows.append({'shape': 'x'.join(map(str, shape)), 'frame': frame, 'taps': 32,
-                         'cores_samples_per_s': _time_cores(shape, frame, repeats)})
+    for r in core_speed.measure(repeats, 0.5):
+        rows.append({'shape': r['shape'], 'frame': r['frame'], 'taps': r['taps'],
+                     'cores_samples_per_s': r['median_samples_per_s']})
+    for shape in core_speed.SHAPES:
         rows.append({'shape': 'x'.join(map(str, shape)), 'frame': 'per-sample loop', 'taps': 32,
                      'cores_samples_per_s': _time_loop(shape)})
     return rows
-
-
-def _mimo_options(i: int, j: int, k: int) -> dict[str, Any]:
-    from gear_plant_sim.fir_benchmark import P_EQ18, S_EQ18
-
-    rng = np.random.default_rng(0)
-    p = P_EQ18 * (0.5 + rng.random((k, i, 1)))
-    s = S_EQ18 * (0.5 + rng.random((k, j, 1)))
-    return {'primary': p, 'secondary': s}
-
-
-def _time_cores(shape: tuple[int, int, int], frame: int, repeats: int) -> float:
-    i, j, k = shape
-    samples = 20_000 if frame > 1 else 5_000
-    rng = np.random.default_rng(1)
-    best = 0.0
-    for _ in range(repeats):
-        cores = build_cores(RunConfig(method='modified', frame=frame,
-                                      plant_options=_mimo_options(i, j, k)))
-        ctl, ident = cores.controller, cores.identifier
-        x = rng.standard_normal((samples, i))
-        e = 1e-3 * rng.standard_normal((samples, k))
-        t0 = time.perf_counter()
-        for a in range(0, samples, frame):
-            xs, es = x[a:a + frame], e[a:a + frame]
-            v = ident.probe(len(xs))
-            out = ctl.control(xs, ident.s_hat)
-            io = ident.update(es, v, out.q)
-            ctl.update(es, io.e_w, io.e_s)
-        best = max(best, samples / (time.perf_counter() - t0))
-    return best
 
 
 def _time_loop(shape: tuple[int, int, int]) -> float:
     i, j, k = shape
     samples = 1000
     rng = np.random.default_rng(2)
-    opts = _mimo_options(i, j, k)
+    opts = core_speed.mimo_options(i, j, k)
     t0 = time.perf_counter()
     run_loop(LoopParams(), rng.standard_normal((samples, i)), rng.standard_normal((samples, k)),
              opts['secondary'], rng.standard_normal((samples, j)))

@@ -24,8 +24,14 @@ so that e_s is free of it. The gate holds W until P(e_s) < gate_ratio P(e - e_w)
 resets W and closes the gate when P(e_w) > watchdog_factor x its level at the opening.
 
 Block form: within a frame of N samples the filters are frozen and each update is the sum of the
-N per-sample terms (block LMS). With N = 1 this is exactly the per-sample algorithm. Each frame
-costs a few array operations (regressor windows from avc_common.fir.TapDelayLine).
+N per-sample terms (block LMS). With N = 1 this is exactly the per-sample algorithm.
+
+Two implementations of the same arithmetic: by default (avc_common.kernels.ENABLED) each of
+control() / update() is one compiled call (avc_common.kernels) on the signal lines, the gate /
+watchdog included; the numpy form (``fast=False``: a few array operations per frame on regressor
+windows from avc_common.fir.TapDelayLine) is the reference the kernels are tested against. Both
+agree to floating-point rounding (docs/ALGORITHM.md "Implementation and speed"); the compiled
+form keeps only the upper triangle of the LS matrix R up to date.
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from avc_common import kernels
 from avc_common.config import param, validate
 from avc_common.fir import TapDelayLine, fir_apply
 from avc_common.supervisor import IdentificationSupervisor
@@ -99,7 +106,8 @@ class AdaptiveController:
     """W(z) (and Q(z)) adapted frame by frame; see the module docstring for the equations."""
 
     def __init__(self, config: ControllerConfig, num_references: int, num_actuators: int,
-                 num_errors: int, s_hat_taps: int, fixed_s_hat: np.ndarray | None = None) -> None:
+                 num_errors: int, s_hat_taps: int, fixed_s_hat: np.ndarray | None = None,
+                 fast: bool | None = None) -> None:
         """Build a controller at rest (W = 0, Q = 0).
 
         :param config: parameters (validated here).
@@ -108,15 +116,17 @@ class AdaptiveController:
         :param num_errors: K.
         :param s_hat_taps: L_s of the secondary-path estimates passed to :meth:`control`.
         :param fixed_s_hat: (K, J, L_s) estimate used when ``control`` gets none (fxlms).
+        :param fast: use the compiled kernels (default: avc_common.kernels.ENABLED).
         """
         self.config = validate(config)
+        kernels.coerce_scalars(self.config)  # ints in float fields -> floats (kernel types)
         self.i, self.j, self.k = num_references, num_actuators, num_errors
         self.taps_s = s_hat_taps
         self.fixed_s_hat = None if fixed_s_hat is None else np.asarray(fixed_s_hat, dtype=float)
         if self.fixed_s_hat is not None and self.fixed_s_hat.shape != (self.k, self.j, self.taps_s):
             raise ValueError(f'fixed_s_hat must have shape {(self.k, self.j, self.taps_s)}, '
                              f'got {self.fixed_s_hat.shape}')
-        self.use_q = config.method == 'modified'
+        self.use_q = bool(config.method == 'modified')
         if config.decentralized and not self.i == self.j == self.k:
             raise ValueError('decentralized control needs I = J = K, got '
                              f'I={self.i}, J={self.j}, K={self.k}')
@@ -139,11 +149,28 @@ class AdaptiveController:
         self._y_line = TapDelayLine(self.j, s_hat_taps)  # y_j(n - l), for S_hat * y in q
         self._x_win: np.ndarray | None = None
         self.samples = 0
+        self.fast = kernels.ENABLED if fast is None else fast
+        # Kernel form: the x, y and filtered-x lines (avc_common.kernels "ext" layout).
+        self._xe = np.zeros((self.i, self._taps_x - 1))
+        self._ye = np.zeros((self.j, s_hat_taps - 1))
+        self._fe = np.zeros((self.k * self.j * self.i, config.taps_w - 1))
+        self._rows_all = np.ones(self.j, dtype=bool)
+        self._rows = np.ones(self.j, dtype=bool)  # kernel scratch
+        self._line_n = 0  # frame length the lines are sized for
+        self._s_shape = (self.k, self.j, s_hat_taps)
+        self._decentralized = bool(config.decentralized)
+        self._q_control = bool(config.q_control)
+        self._modified = config.method == 'modified'
+        self._q_kind = 0 if not self.use_q else 1 if config.q_method == 'ls' else 2
+        self._pending_n = 0  # frame length passed to control() and not yet to update()
+        if self.fast:
+            kernels.warm_up()
         # Identification gate and divergence watchdog (avc_common.supervisor).
-        self.gated = config.gate and config.method != 'fxlms'
+        self.gated = bool(config.gate and config.method != 'fxlms')
         self.supervisor = IdentificationSupervisor(config.gate_ratio, config.gate_tau,
                                                    config.watchdog_factor, self.k,
-                                                   config.decentralized, enabled=self.gated)
+                                                   config.decentralized, enabled=self.gated,
+                                                   fast=self.fast)
 
     @property
     def resets(self) -> int:
@@ -167,6 +194,8 @@ class AdaptiveController:
                 raise ValueError('control() needs s_hat: no fixed_s_hat was given')
         cfg = self.config
         n = len(x)
+        if self.fast:
+            return self._control_fast(kernels.as_input(x), kernels.as_input(s_hat))
         win = self._x_line.push(x)  # (N, I, L_x), win[n, i, l] = x_i(n - l)
         self._x_win = win
         y = self._taps(win, cfg.taps_w).reshape(n, -1) @ self._w2.T
@@ -190,6 +219,9 @@ class AdaptiveController:
         :param e_w: (N, K) e - S_hat * v' (drives W in 'modified', Eq. 17).
         :param e_s: (N, K) e_w - q (drives Q in 'modified').
         """
+        if self.fast:
+            self._update_fast(e, e_w, e_s)
+            return
         if self._x_win is None:
             raise RuntimeError('update() before control()')
         cfg = self.config
@@ -220,7 +252,15 @@ class AdaptiveController:
                 else:
                     self._w2[rows] *= leak
             self._w2 -= mu * grad
-        if self.use_q:
+        if (self.use_q and cfg.q_method == 'ls' and rows is not None
+                and self.supervisor.any_fired):
+            # The transient that fired the watchdog (t = e_s + Q*x followed -2 S*y of the wrong
+            # control) is in the LS statistics and would stay in e_s for ~q_memory samples,
+            # above the probe response: forget it and this frame; the next solve re-learns P
+            # from the frames after the reset (~2 L_q samples). Q itself is kept until then.
+            self._q_r[...] = 0.0
+            self._q_c[...] = 0.0
+        elif self.use_q:
             x2 = self._taps(self._x_win, cfg.taps_q).reshape(n, -1)
             if cfg.q_method == 'ls':
                 self._update_q_ls(x2, e_s)
@@ -235,6 +275,51 @@ class AdaptiveController:
                     self._q2 *= (1.0 - cfg.mu_q * cfg.leak_q) ** n
                 self._q2 += mu * grad_q
         self._x_win = None
+
+    def _control_fast(self, x: np.ndarray, s_hat: np.ndarray) -> ControlOutput:
+        """control() by the kernels (same arithmetic as the numpy form)."""
+        n = len(x)
+        if x.shape[1] != self.i or s_hat.shape != self._s_shape:
+            raise ValueError(f'control() needs x (N, {self.i}) and s_hat {self._s_shape}, '
+                             f'got {x.shape}, {s_hat.shape}')
+        if n != self._line_n:  # frame length changed: resize the lines (history kept)
+            self._xe = kernels.fit_line(self._xe, self._taps_x - 1, n)
+            self._ye = kernels.fit_line(self._ye, self.taps_s - 1, n)
+            self._fe = kernels.fit_line(self._fe, self.config.taps_w - 1, n)
+            self._line_n = n
+        y, q = np.empty((n, self.j)), np.empty((n, self.k))
+        kernels.control_frame(x, s_hat, self.w, self.q, self._xe, self._ye, self._fe,
+                              self.use_q, self._q_control, y, q)
+        self._pending_n = n
+        return ControlOutput(y=y, q=q)
+
+    def _update_fast(self, e: np.ndarray, e_w: np.ndarray, e_s: np.ndarray) -> None:
+        """update() by the kernels (same arithmetic as the numpy form)."""
+        if not self._pending_n:
+            raise RuntimeError('update() before control()')
+        cfg = self.config
+        n = len(e)
+        if n != self._pending_n:
+            raise ValueError(f'update() got {n} samples, control() {self._pending_n}')
+        e, e_w, e_s = kernels.as_input(e), kernels.as_input(e_w), kernels.as_input(e_s)
+        start, self.samples = self.samples, self.samples + n
+        first = max(0, cfg.adapt_after - start)  # samples of the frame before adaptation
+        sup = self.supervisor
+        # Leakage factors as the numpy form computes them (Python float powers). Config
+        # scalars go straight in (kernels.coerce_scalars made the float fields floats).
+        leak_w = (1.0 - cfg.mu_w * cfg.leak_w) ** (n - first) if cfg.leak_w else 1.0
+        leak_q = (1.0 - cfg.mu_q * cfg.leak_q) ** n if cfg.leak_q else 1.0
+        fires, starts = kernels.controller_update(
+            e, e_w, e_s, self.gated, sup._state, sup.open, sup.fired, sup.started,
+            (1.0 - 1.0 / sup.tau) ** n if self.gated else 1.0, sup.ratio,
+            sup.watchdog_factor, self._decentralized, self.w, self._fe,
+            start + n > cfg.adapt_after, first, self._modified, cfg.mu_w, cfg.normalized,
+            cfg.norm_eps, leak_w, self._q_kind, self.q, self._q_r, self._q_c, self._xe,
+            (1.0 - 1.0 / cfg.q_memory) ** n, cfg.q_reg, cfg.mu_q, cfg.normalize_q, leak_q,
+            self._rows)
+        if self.gated:
+            sup.record(n, fires, starts)
+        self._pending_n = 0
 
     def _update_q_ls(self, x2: np.ndarray, e_s: np.ndarray) -> None:
         """Q by exponentially weighted, regularised least squares on the target t = e_s + Q*x.
@@ -270,16 +355,16 @@ class AdaptiveController:
         sup = self.supervisor
         opened = sup.update(e, e_w, e_s)
         fire = sup.fired
-        if fire.any():
-            # Reset W where it fired. Q is kept: with q_control it models the primary path,
-            # which the transient (a few tens of samples against q_memory) hardly disturbs.
+        if sup.any_fired:
+            # Reset W where it fired. The Q coefficients are kept (with q_control they model
+            # the primary path), its LS statistics are forgotten in update().
             if self.config.decentralized:
                 self.w[fire] = 0.0  # W_jj of the loops j = k whose watchdog fired
             else:
                 self.w[...] = 0.0
         if self.config.decentralized:
             return opened
-        return np.repeat(opened, self.j)
+        return self._rows_all if opened[0] else ~self._rows_all
 
     def _taps(self, win: np.ndarray, taps: int) -> np.ndarray:
         """The first ``taps`` lags of a regressor window (no copy when all of them)."""

@@ -86,6 +86,7 @@ def run_loop(p: LoopParams, x: np.ndarray, d: np.ndarray, s_true: np.ndarray,
     s_open = s_hat.copy()
     p_v = p.probe_variance
     fired = False
+    hold = 0  # samples without S_hat updates after a watchdog reset (the identifier's hold-off)
     out = {name: np.zeros((t_len, width)) for name, width in
            (('e', n_err), ('e_w', n_err), ('y', n_act), ('v', n_act))}
     for n in range(t_len):
@@ -143,6 +144,7 @@ def run_loop(p: LoopParams, x: np.ndarray, d: np.ndarray, s_true: np.ndarray,
                 w[...] = 0.0
                 s_hat[...] = s_open
                 is_open, fired = False, True
+                hold = 1 + lt
             if not is_open and not fired and p_es < p.gate_ratio * p_m:
                 is_open, p_open = True, p_w
                 s_open = s_hat.copy()
@@ -155,16 +157,21 @@ def run_loop(p: LoopParams, x: np.ndarray, d: np.ndarray, s_true: np.ndarray,
                 step = p.mu_s / (lt * max(p_v, p.probe_floor * p.probe_variance))
             if gated and is_open:
                 step = step_s * p.track_factor
-            for k in range(n_err):
-                for j in range(n_act):
-                    s_hat[k, j] += step * e_s[k] * vbuf[j]
+            if hold <= 0:
+                for k in range(n_err):
+                    for j in range(n_act):
+                        s_hat[k, j] += step * e_s[k] * vbuf[j]
+            hold = max(0, hold - 1)
         # Control updates (Eqs. 13, 16, 17).
         eps = e_w if p.method == 'modified' else e
         if is_open:
             for j in range(n_act):
                 for i in range(n_ref):
                     w[j, i] -= p.mu_w * sum(xfbuf[k, j, i] * eps[k] for k in range(n_err))
-        if p.method == 'modified' and p.q_method == 'ls':
+        if p.method == 'modified' and p.q_method == 'ls' and gated and fired:
+            rq[...] = 0.0  # the controller forgets the LS statistics of the transient
+            cq[...] = 0.0
+        elif p.method == 'modified' and p.q_method == 'ls':
             xs = xbuf.reshape(-1)  # (i, l) stacked
             t = e_s + qx
             rq = lam * rq + np.outer(xs, xs)

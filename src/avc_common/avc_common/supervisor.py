@@ -19,27 +19,31 @@ tracking step. When the watchdog fires, the identifier also restores the S_hat i
 gate opened (the last estimate that explained the probe; the transient may have corrupted the
 tracking updates since). One supervisor per sensor k when decentralised (loop j = k), else one
 for all.
+
+With ``fast`` (default: avc_common.kernels.ENABLED) a frame is one compiled call
+(kernels.supervise); the numpy form below is the reference it is tested against.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from avc_common import kernels
+
 
 class IdentificationSupervisor:
     """The gate / watchdog state machine; see the module docstring."""
 
     def __init__(self, ratio: float, tau: int, watchdog_factor: float, channels: int,
-                 decentralized: bool, enabled: bool = True) -> None:
-        self.ratio = ratio
+                 decentralized: bool, enabled: bool = True, fast: bool | None = None) -> None:
+        self.ratio = float(ratio)
         self.tau = tau
-        self.watchdog_factor = watchdog_factor
-        self.decentralized = decentralized
+        self.watchdog_factor = float(watchdog_factor)
+        self.decentralized = bool(decentralized)
+        self.fast = kernels.ENABLED if fast is None else fast
         g = channels if decentralized else 1
-        self.p_es = np.zeros(g)
-        self.p_m = np.zeros(g)
-        self.p_w = np.zeros(g)
-        self.p_open = np.zeros(g)
+        self._state = np.zeros((4, g))  # the kernel's P_es, P_m, P_w, P_open (views below)
+        self.p_es, self.p_m, self.p_w, self.p_open = self._state
         self.open = np.full(g, not enabled)
         self.enabled = enabled
         self.samples = 0
@@ -47,6 +51,22 @@ class IdentificationSupervisor:
         self.opened_at: list[int] = []  # sample index (end of frame) of each opening
         self.fired = np.zeros(g, dtype=bool)  # the watchdog fired in the last frame
         self.started = np.zeros(g, dtype=bool)  # the gate opened in the last frame
+        # The same as Python bools (cheaper to test per frame than ndarray.any()).
+        self.any_open = not enabled
+        self.any_fired = False
+        self.any_started = False
+
+    def record(self, n: int, fires: int, starts: int) -> None:
+        """Book-keeping after kernels.supervise ran on a frame of n samples (directly or inside
+        another kernel, in place on this object's arrays)."""
+        self.samples += n
+        self.any_fired = fires > 0
+        self.any_started = starts > 0
+        if fires:
+            self.resets += fires
+        if starts:
+            self.opened_at.append(self.samples)
+        self.any_open = bool(self.open.any()) if self.decentralized else bool(self.open[0])
 
     def update(self, e: np.ndarray, e_w: np.ndarray, e_s: np.ndarray) -> np.ndarray:
         """Take one frame (N, K) of e, e_w, e_s; return the gate state (G,) for this frame."""
@@ -55,6 +75,14 @@ class IdentificationSupervisor:
         if not self.enabled:
             return self.open
         decay = (1.0 - 1.0 / self.tau) ** n
+        if self.fast:
+            # In place: the returned array is the state itself, valid until the next frame.
+            fires, starts = kernels.supervise(e, e_w, e_s, self._state, self.open, self.fired,
+                                              self.started, float(decay), self.ratio,
+                                              self.watchdog_factor, self.decentralized)
+            self.samples -= n  # counted again by record()
+            self.record(n, fires, starts)
+            return self.open
         m = e - e_w
         if self.decentralized:
             p_es, p_m, p_w = (np.einsum('nk,nk->k', z, z) / n for z in (e_s, m, e_w))
@@ -76,4 +104,6 @@ class IdentificationSupervisor:
             self.opened_at.append(self.samples)
             opened = opened | start
         self.open = opened
+        self.any_open, self.any_fired = bool(opened.any()), bool(fire.any())
+        self.any_started = bool(start.any())
         return opened

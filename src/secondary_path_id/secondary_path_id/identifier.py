@@ -26,19 +26,27 @@ Probe kinds: 'energy' (Eq. 19, the paper's), 'constant' (Eriksson: v' = v), 'off
 offline pre-identification (the first ``preid_samples``) the probe is constant whatever the kind.
 
 Block form: S_hat is frozen within a frame and its update is the sum of the per-sample terms.
+
+By default (avc_common.kernels.ENABLED) update() runs the per-frame arithmetic, the gate /
+watchdog included, as one compiled call (avc_common.kernels.identify_frame); the numpy form
+(``fast=False``) is the reference it is tested against. Both agree to floating-point rounding.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from avc_common import kernels
 from avc_common.config import param, validate
 from avc_common.fir import TapDelayLine
 from avc_common.supervisor import IdentificationSupervisor
 
 PROBES = ('energy', 'constant', 'off')
+#: Samples of the unit probe stream drawn at a time by the kernel form.
+UNIT_BLOCK = 1024
 
 
 @dataclass
@@ -100,7 +108,7 @@ class OnlineIdentifier:
 
     def __init__(self, config: IdentifierConfig, num_actuators: int, num_errors: int,
                  s_hat0: np.ndarray | None = None,
-                 probe_source: np.ndarray | None = None) -> None:
+                 probe_source: np.ndarray | None = None, fast: bool | None = None) -> None:
         """Build an identifier with S_hat = s_hat0 (default zero) and no probe history.
 
         :param config: parameters (validated here).
@@ -109,8 +117,10 @@ class OnlineIdentifier:
         :param s_hat0: optional (K, J, L_s) initial estimate (e.g. from offline identification).
         :param probe_source: optional injected (T, J) unit-variance probe source, used instead
             of the seeded stream (for comparisons with an independent implementation).
+        :param fast: use the compiled kernels (default: avc_common.kernels.ENABLED).
         """
         self.config = validate(config)
+        kernels.coerce_scalars(self.config)  # ints in float fields -> floats (kernel types)
         self.j, self.k = num_actuators, num_errors
         if config.decentralized and self.j != self.k:
             raise ValueError('decentralized identification needs J = K, '
@@ -130,6 +140,8 @@ class OnlineIdentifier:
         self._v_line = TapDelayLine(self.j, config.taps)
         self._s2 = self.s_hat.reshape(self.k, -1)  # (K, J L_s) view, the regressor layout
         self._s_open = self._s2.copy()  # S_hat when the gate last opened (watchdog restore)
+        # samples left without S_hat updates after a watchdog reset (an array: kernel state)
+        self._hold = np.zeros(1, dtype=np.int64)
         # Eq. 19 gain for the next frame (per actuator if decentralised): e_w(-1) = 0 -> v'(0) = 0.
         self.gain: float | np.ndarray = 0.0
         self.samples = 0  # samples identified so far
@@ -137,14 +149,25 @@ class OnlineIdentifier:
         self._p_v: float | np.ndarray = (np.full(self.j, config.probe_variance)
                                          if config.decentralized else config.probe_variance)
         # ^ short-term power of the applied probe v' (prior: sigma^2)
+        self.fast = kernels.ENABLED if fast is None else fast
+        self._ve = np.zeros((self.j, config.taps - 1))  # kernel form: the v' line
+        self._step_buf = np.zeros(self.k)
+        self._unit_buf, self._unit_at = np.zeros((0, self.j)), 0  # unit probe drawn ahead
+        self._vv, self._ww = np.zeros(self.j), np.zeros(self.k)
+        self._s_open3 = self._s_open.reshape(self.s_hat.shape)  # view
+        self._p_v_fast = np.full(self.j if config.decentralized else 1, config.probe_variance,
+                                 dtype=float)  # kernel form of _p_v
+        if self.fast:
+            kernels.warm_up()
         self.supervisor = IdentificationSupervisor(config.gate_ratio, config.gate_tau,
                                                    config.watchdog_factor, self.k,
-                                                   config.decentralized, enabled=config.gate)
+                                                   config.decentralized, enabled=config.gate,
+                                                   fast=self.fast)
 
     @property
     def sigma(self) -> float:
         """Standard deviation of the unit probe v."""
-        return float(np.sqrt(self.config.probe_variance))
+        return math.sqrt(self.config.probe_variance)  # = np.sqrt (IEEE), without its overhead
 
     def probe(self, n: int) -> np.ndarray:
         """Draw the (n, J) probe v' of the next frame (once per frame, before :meth:`update`)."""
@@ -155,11 +178,20 @@ class OnlineIdentifier:
         if cfg.probe == 'off' and start >= cfg.preid_samples:
             v = np.zeros((n, self.j))
         else:
-            v = self.sigma * self._unit_probe(n)
+            unit = self._unit_probe(n)
             if cfg.probe == 'energy' and start + n > cfg.preid_samples:
                 # Eq. 19 from the start of control on; constant during pre-identification.
                 first = max(0, cfg.preid_samples - start)
-                v[first:] *= self.gain
+                if self.fast:
+                    # In place on a fresh draw; an injected source is copied, not modified.
+                    v = unit if self._source is None else np.empty_like(unit)
+                    gain = self.gain if isinstance(self.gain, np.ndarray) else float(self.gain)
+                    kernels.scale_probe(unit, self.sigma, gain, first, v)
+                else:
+                    v = self.sigma * unit
+                    v[first:] *= self.gain
+            else:
+                v = self.sigma * unit
         self._pending = v
         return v
 
@@ -167,65 +199,165 @@ class OnlineIdentifier:
         """Identify from one frame: the error e (N, K), the probe v (N, J) that was applied,
         and q = Q * x (N, K) from the controller (ignored when ``use_q`` is off).
         """
+        if self.fast:
+            return self._update_fast(e, v, q)
         cfg = self.config
         n = len(e)
         v2 = self._v_line.push(v).reshape(n, -1)  # (N, J L_s): v'_j(n - l)
         e_w = e - v2 @ self._s2.T
         e_s = e_w - q if (cfg.use_q and q is not None) else e_w
-        opened = self.supervisor.update(e, e_w, e_s) if cfg.gate else None
-        if opened is not None:
-            sup = self.supervisor
-            if sup.started.any():  # snapshot the estimate that opened the gate
-                rows = np.broadcast_to(sup.started, (self.k,))
-                self._s_open[rows] = self._s2[rows]
-            if sup.fired.any():  # watchdog: back to that estimate, then re-identify
-                rows = np.broadcast_to(sup.fired, (self.k,))
-                self._s2[rows] = self._s_open[rows]
+        opened = self._supervise(e, e_w, e_s)
         if cfg.probe != 'off' or self.samples < cfg.preid_samples:
             grad = e_s.T @ v2  # (K, J L_s): sum_n e_s,k(n) v'_j(n - l)
             if self._mask is not None:
                 grad *= self._mask
             if cfg.leak_s:
                 self._s2 *= (1.0 - cfg.leak_s) ** n
-            # Step per sensor row k (decentralised: row k <-> actuator j = k), shape (K, 1).
-            step = np.full((self.k, 1), self.step_size)
-            var = cfg.probe_variance
-            if cfg.normalize_probe and var > 0:
-                # While W is held: per unit of the probe power actually applied (the Eq. 19
-                # gain makes it g^2 sigma^2 << sigma^2), P(v') averaged over gate_tau samples
-                # and floored at probe_floor sigma^2; reset to sigma^2 when the watchdog fires
-                # (the faded probe of the converged loop must not inflate the restart step).
-                decay = (1.0 - 1.0 / cfg.gate_tau) ** n
-                if cfg.decentralized:
-                    p_v = np.einsum('nj,nj->j', v, v) / n  # (J,) = (K,)
-                else:
-                    p_v = float(np.vdot(v, v)) / v.size
-                if opened is not None and self.supervisor.fired.any():
-                    self._p_v = np.where(self.supervisor.fired, np.maximum(self._p_v, var),
-                                         self._p_v)
-                    if not cfg.decentralized:
-                        self._p_v = float(self._p_v[0])
-                self._p_v = decay * self._p_v + (1.0 - decay) * p_v
-                step[:, 0] = cfg.mu_s / (cfg.taps * np.maximum(self._p_v, cfg.probe_floor * var))
-            if opened is not None and self.samples + n > cfg.preid_samples and opened.any():
-                # W adapts in this frame (gate open): tracking step, per unit sigma^2 (never per
-                # unit of the faded probe power, which would amplify the residual as e_w -> 0).
-                rows = np.broadcast_to(opened, (self.k,))
-                step[rows, 0] = self.step_size * cfg.track_factor
-            self._s2 += step * grad
+            if cfg.decentralized:
+                p_v = np.einsum('nj,nj->j', v, v) / n  # (J,) = (K,)
+            else:
+                p_v = float(np.vdot(v, v)) / v.size
+            step = self._step(n, p_v, opened)[:, None]
+            if self._hold[0] <= 0:
+                self._s2 += step * grad
+            self._hold[0] = max(0, self._hold[0] - n)
         if cfg.decentralized:
             gain = np.einsum('nk,nk->k', e_w, e_w) / (n * cfg.energy_ref ** 2)
-            self.gain = np.clip(gain, cfg.gain_min, cfg.gain_max)
         else:
             gain = float(np.vdot(e_w, e_w)) / (e_w.size * cfg.energy_ref ** 2)
+        self._finish(n, gain)
+        return IdentifierOutput(e_w=e_w, e_s=e_s)
+
+    def _update_fast(self, e: np.ndarray, v: np.ndarray, q: np.ndarray | None) -> IdentifierOutput:
+        """update() by the kernels (same arithmetic as the numpy form)."""
+        cfg = self.config
+        n = len(e)
+        e, v = kernels.as_input(e), kernels.as_input(v)
+        use_q = cfg.use_q and q is not None
+        q = kernels.as_input(q) if use_q else e
+        if e.shape[1] != self.k or v.shape != (n, self.j) or q.shape != e.shape:
+            raise ValueError(f'update() needs e, q (N, {self.k}) and v (N, {self.j}), got '
+                             f'{e.shape}, {q.shape}, {v.shape}')
+        if self._ve.shape[1] != cfg.taps - 1 + n:
+            self._ve = kernels.fit_line(self._ve, cfg.taps - 1, n)
+        e_w = np.empty((n, self.k))
+        e_s = np.empty((n, self.k)) if use_q else e_w
+        sup = self.supervisor
+        gate = cfg.gate
+        # Config scalars go straight in (kernels.coerce_scalars made the float fields floats).
+        fires, starts, _, w_sum = kernels.identify_frame(
+            e, v, q, self.s_hat, self._ve, use_q, e_w, e_s, self._vv, self._ww, gate,
+            sup._state, sup.open, sup.fired, sup.started,
+            (1.0 - 1.0 / sup.tau) ** n if gate else 1.0, sup.ratio, sup.watchdog_factor,
+            sup.decentralized, self._s_open3,
+            cfg.probe != 'off' or self.samples < cfg.preid_samples,
+            (1.0 - cfg.leak_s) ** n if cfg.leak_s else 1.0,
+            cfg.mu_s / (cfg.taps * cfg.probe_variance) if cfg.probe_variance else 0.0,
+            cfg.normalize_probe, cfg.mu_s, cfg.taps, cfg.probe_variance, cfg.probe_floor,
+            cfg.track_factor, (1.0 - 1.0 / cfg.gate_tau) ** n,
+            self.samples + n > cfg.preid_samples, self._p_v_fast, self._step_buf, self._hold)
+        if gate:
+            sup.record(n, fires, starts)
+        if cfg.decentralized:
+            self._finish(n, self._ww / (n * cfg.energy_ref ** 2))
+        else:  # _finish, inlined (per-sample frames)
+            gain = w_sum / (e_w.size * cfg.energy_ref ** 2)
+            self.gain = min(max(gain, cfg.gain_min), cfg.gain_max)
+            self.samples += n
+            self._pending = None
+        return IdentifierOutput(e_w=e_w, e_s=e_s)
+
+    def _supervise(self, e: np.ndarray, e_w: np.ndarray, e_s: np.ndarray) -> np.ndarray | None:
+        """Run the gate / watchdog; snapshot / restore S_hat; the gate state (None: no gate)."""
+        if not self.config.gate:
+            return None
+        sup = self.supervisor
+        opened = sup.update(e, e_w, e_s)
+        if sup.any_started:  # snapshot the estimate that opened the gate
+            rows = np.broadcast_to(sup.started, (self.k,))
+            self._s_open[rows] = self._s2[rows]
+        if sup.any_fired:  # watchdog: back to that estimate, then re-identify
+            rows = np.broadcast_to(sup.fired, (self.k,))
+            self._s2[rows] = self._s_open[rows]
+            # ... once the plant's response to the discarded control has passed: for L_s
+            # samples it is in e_s (and in q through S_hat * y), where the restart step,
+            # normalised to the small probe, would amplify it into S_hat (docs/ALGORITHM.md)
+            self._hold[0] = len(e) + self.config.taps
+        return opened
+
+    def _step(self, n: int, p_v: float | np.ndarray, opened: np.ndarray | None) -> np.ndarray:
+        """The S_hat step per sensor row k (K,) for this frame; updates P(v') with the frame's
+        mean probe power p_v (per actuator j = k if decentralised)."""
+        cfg = self.config
+        if not cfg.decentralized:
+            return self._step_common(n, p_v, opened)
+        # Step per sensor row k (decentralised: row k <-> actuator j = k).
+        step = np.full(self.k, self.step_size)
+        var = cfg.probe_variance
+        if cfg.normalize_probe and var > 0:
+            # While W is held: per unit of the probe power actually applied (the Eq. 19
+            # gain makes it g^2 sigma^2 << sigma^2), P(v') averaged over gate_tau samples
+            # and floored at probe_floor sigma^2; reset to sigma^2 when the watchdog fires
+            # (the faded probe of the converged loop must not inflate the restart step).
+            decay = (1.0 - 1.0 / cfg.gate_tau) ** n
+            if opened is not None and self.supervisor.fired.any():
+                self._p_v = np.where(self.supervisor.fired, np.maximum(self._p_v, var),
+                                     self._p_v)
+                if not cfg.decentralized:
+                    self._p_v = float(self._p_v[0])
+            self._p_v = decay * self._p_v + (1.0 - decay) * p_v
+            step[:] = cfg.mu_s / (cfg.taps * np.maximum(self._p_v, cfg.probe_floor * var))
+        if opened is not None and self.samples + n > cfg.preid_samples and opened.any():
+            # W adapts in this frame (gate open): tracking step, per unit sigma^2 (never per
+            # unit of the faded probe power, which would amplify the residual as e_w -> 0).
+            rows = np.broadcast_to(opened, (self.k,))
+            step[rows] = self.step_size * cfg.track_factor
+        return step
+
+    def _step_common(self, n: int, p_v: float, opened: np.ndarray | None) -> np.ndarray:
+        """:meth:`_step` with one gate for all sensors: the same arithmetic on Python floats
+        (a frame costs a few us of numpy scalar calls otherwise)."""
+        cfg = self.config
+        step = self.step_size
+        var = cfg.probe_variance
+        if cfg.normalize_probe and var > 0:
+            decay = (1.0 - 1.0 / cfg.gate_tau) ** n
+            if opened is not None and self.supervisor.any_fired:
+                self._p_v = max(self._p_v, var)
+            self._p_v = decay * self._p_v + (1.0 - decay) * p_v
+            step = cfg.mu_s / (cfg.taps * max(self._p_v, cfg.probe_floor * var))
+        if (opened is not None and self.samples + n > cfg.preid_samples
+                and self.supervisor.any_open):
+            step = self.step_size * cfg.track_factor
+        self._step_buf[:] = step
+        return self._step_buf
+
+    def _finish(self, n: int, gain: float | np.ndarray) -> None:
+        """Clip the Eq. 19 gain for the next frame (mean e_w^2 / e_ref^2 of this frame);
+        count the samples."""
+        cfg = self.config
+        if cfg.decentralized:
+            self.gain = np.clip(gain, cfg.gain_min, cfg.gain_max)
+        else:
             self.gain = min(max(gain, cfg.gain_min), cfg.gain_max)
         self.samples += n
         self._pending = None
-        return IdentifierOutput(e_w=e_w, e_s=e_s)
 
     def _unit_probe(self, n: int) -> np.ndarray:
         if self._source is None:
-            return self._rng.standard_normal((n, self.j))
+            if not self.fast:
+                return self._rng.standard_normal((n, self.j))
+            # The same stream drawn ahead in blocks (a draw fills its array element by element
+            # from the bit generator, so block boundaries change no number): one generator
+            # call per block instead of per frame. Fresh blocks: handed-out views stay valid.
+            buf, at = self._unit_buf, self._unit_at
+            if at + n > len(buf):
+                rest = buf[at:]
+                draw = max(UNIT_BLOCK, n - len(rest))
+                buf = np.concatenate((rest, self._rng.standard_normal((draw, self.j))))
+                self._unit_buf, at = buf, 0
+            self._unit_at = at + n
+            return buf[at:at + n]
         start = self.samples
         if start + n > len(self._source):
             raise ValueError(f'probe_source has {len(self._source)} samples; the run needs '
