@@ -26,6 +26,7 @@ setup(
     ),
     license='Apache-2.0',
     entry_points={
-        'console_scripts': ['driver_node = actuator_driver.driver_node:main'],
+        'console_scripts': ['driver_node = actuator_driver.driver_node:main',
+                            'bridge_node = actuator_driver.bridge_node:main'],
     },
 )

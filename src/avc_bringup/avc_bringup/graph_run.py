@@ -212,6 +212,15 @@ def run_graph(run_config: RunConfig, domain_id: int | None = None,
                                     f'{ {t: tap.count(t) for t in TOPIC_TYPES} }); logs in '
                                     f'{handle.log_dir}')
             ros.executor.spin_once(timeout_sec=0.05)
+        # Keep spinning while the plant finishes: its last /clock (the end of the run) and
+        # /diagnostics come after the last frame, and only a spinning tap takes them.
+        t_end = time.monotonic() + 30.0
+        while handle.returncodes().get('plant') is None and time.monotonic() < t_end:
+            ros.executor.spin_once(timeout_sec=0.05)
+        t_end = time.monotonic() + 1.0
+        while (record_dir is not None and tap.count('/clock') <= frames
+               and time.monotonic() < t_end):
+            ros.executor.spin_once(timeout_sec=0.05)
         status = handle.wait(30)
         if status is None:
             handle.stop('plant did not exit')

@@ -277,8 +277,41 @@ def apply_run_config(graph: Graph, runs: Iterable[str] = (),
     graph.run_config = None
 
 
+def swap_plant(graph: Graph, plant: str = 'sim', backend: str | None = None) -> None:
+    """``--plant hardware [--backend NAME]``: the graph's node ``plant`` runs the hardware
+    bridge (actuator_driver/bridge_node: same topics, free-running) instead of the simulation.
+
+    The node keeps its name, params files and parameters (the loopback backend's plant core
+    reads the plant's), and also reads driver.yaml (GMA) and bridge.yaml (channel map,
+    calibration, backend). The driver's watchdog is turned on (:data:`HARDWARE_WATCHDOG_S`):
+    lock-step never times out, a rig must. Nothing else changes.
+
+    :raises GraphError: for an unknown ``plant`` or a graph without a node ``plant``.
+    """
+    if plant == 'sim':
+        if backend is not None:
+            raise GraphError('--backend needs --plant hardware')
+        return
+    if plant != 'hardware':
+        raise GraphError(f"--plant must be 'sim' or 'hardware', got {plant!r}")
+    spec = graph.node('plant')
+    spec.package, spec.executable = 'actuator_driver', 'bridge_node'
+    spec.params += [find_config('params', name) for name in ('driver.yaml', 'bridge.yaml')]
+    spec.parameters.pop('mode', None)
+    if backend is not None:
+        spec.parameters['backend'] = backend
+    for node in graph.nodes:
+        if node.executable == 'driver_node':
+            node.parameters['watchdog_timeout_s'] = HARDWARE_WATCHDOG_S
+
+
+#: The driver's watchdog timeout [s] of a graph swapped to hardware (see :func:`swap_plant`).
+HARDWARE_WATCHDOG_S = 0.2
+
+
 def apply_overrides(graph: Graph, sets: Iterable[str] = (), duration: float | None = None,
-                    runs: Iterable[str] = ()) -> None:
+                    runs: Iterable[str] = (), plant: str = 'sim',
+                    backend: str | None = None) -> None:
     """Apply the run config (``--run field=value``), ``--set node.param=value`` (value parsed
     as YAML) and ``--duration S``.
 
@@ -287,6 +320,8 @@ def apply_overrides(graph: Graph, sets: Iterable[str] = (), duration: float | No
     :param duration: run length [s] given to the run-ending nodes as ``duration_s`` (for a
         graph with a run_config: the RunConfig's control time ``duration_s``).
     :param runs: ``field=value`` strings of RunConfig fields (graphs with a run_config).
+    :param plant: 'sim', or 'hardware' for the bridge (:func:`swap_plant`; before ``sets``).
+    :param backend: the bridge's backend (``--plant hardware`` only).
     :raises GraphError: for a malformed override or an unknown node.
     """
     if graph.run_config is not None:
@@ -294,6 +329,7 @@ def apply_overrides(graph: Graph, sets: Iterable[str] = (), duration: float | No
         duration = None
     elif list(runs):
         raise GraphError(f'graph {graph.name!r} has no run_config: --run cannot be used')
+    swap_plant(graph, plant, backend)
     for item in sets:
         key, sep, raw = item.partition('=')
         node, dot, pname = key.partition('.')
@@ -567,6 +603,11 @@ def _parser() -> argparse.ArgumentParser:
                    'e.g. '
                    'method=eriksson, frame=10, seed=3, preid_s=0.5: the nodes then get the '
                    'parameters ./avc simulate uses (repeatable; --set applies after)')
+    p.add_argument('--plant', choices=('sim', 'hardware'), default='sim',
+                   help='hardware: the node plant runs the hardware bridge (actuator_driver) '
+                   'instead of the simulation, free-running; see docs/HARDWARE.md')
+    p.add_argument('--backend', default=None, metavar='NAME',
+                   help='the bridge backend with --plant hardware: loopback, portaudio, nidaqmx')
     p.add_argument('--log-dir', default=None, help='directory for the per-node log files')
     p.add_argument('--timeout', type=float, default=None,
                    help='wall-clock limit [s]: stop the graph and fail when it is exceeded')
@@ -600,7 +641,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     recording = None
     try:
         graph = load_graph(args.graph)
-        apply_overrides(graph, args.sets, args.duration, args.runs)
+        apply_overrides(graph, args.sets, args.duration, args.runs, args.plant, args.backend)
         if args.print_only:
             for spec in graph.nodes:
                 print(' '.join(node_command(spec, graph.namespace)))

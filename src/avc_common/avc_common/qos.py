@@ -1,8 +1,11 @@
 """QoS profiles of the Gearbox AVC topic contract (DESIGN.md §5).
 
 * :data:`LOCKSTEP`: frames of the lock-step loop. Reliable, volatile, keep last
-  :data:`LOCKSTEP_DEPTH`. In lock-step at most one or two frames per topic are in flight (nothing
-  is published before its inputs arrived), so a small depth never drops; the joins detect gaps.
+  :data:`LOCKSTEP_DEPTH`. In lock-step at most one or two frames per topic are in flight between
+  the nodes (nothing is published before its inputs arrived), but a recorder or a tap is not in
+  that loop: a reliable writer drops a sample from its history when newer ones push it out,
+  acknowledged or not (DESIGN.md §8), so the depth is what a lagging recorder may fall behind
+  (1000 frames) without losing one; the joins detect gaps.
 * :data:`ESTIMATE`: the secondary-path estimate. Reliable + transient local, depth 1: a late
   joiner (a monitor, the controller at start) gets the estimate in force.
 * :data:`SENSOR`: raw hardware taps (best effort, keep last 5: rclpy's SensorData profile).
@@ -21,7 +24,7 @@ from rclpy.qos import (
     qos_profile_sensor_data,
 )
 
-LOCKSTEP_DEPTH = 10
+LOCKSTEP_DEPTH = 1000
 RECORDER_DEPTH = 1000
 
 LOCKSTEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=LOCKSTEP_DEPTH,
