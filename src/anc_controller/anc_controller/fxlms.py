@@ -102,6 +102,16 @@ class ControlOutput:
     q: np.ndarray
 
 
+def _control_output(y: np.ndarray, q: np.ndarray, _new=object.__new__) -> ControlOutput:
+    """ControlOutput(y=y, q=q) without the frozen dataclass's __init__ (~1 us per frame: it
+    sets each field through object.__setattr__); the same object."""
+    out = _new(ControlOutput)
+    d = out.__dict__
+    d['y'] = y
+    d['q'] = q
+    return out
+
+
 class AdaptiveController:
     """W(z) (and Q(z)) adapted frame by frame; see the module docstring for the equations."""
 
@@ -155,8 +165,8 @@ class AdaptiveController:
         self._ye = np.zeros((self.j, s_hat_taps - 1))
         self._fe = np.zeros((self.k * self.j * self.i, config.taps_w - 1))
         self._rows_all = np.ones(self.j, dtype=bool)
-        self._rows = np.ones(self.j, dtype=bool)  # kernel scratch
-        self._line_n = 0  # frame length the lines are sized for
+        self._line_n = 0  # frame length the lines are sized for (y, q: these shapes)
+        self._y_shape, self._q_shape = (0, self.j), (0, self.k)
         self._s_shape = (self.k, self.j, s_hat_taps)
         self._decentralized = bool(config.decentralized)
         self._q_control = bool(config.q_control)
@@ -192,10 +202,10 @@ class AdaptiveController:
             s_hat = self.fixed_s_hat
             if s_hat is None:
                 raise ValueError('control() needs s_hat: no fixed_s_hat was given')
-        cfg = self.config
-        n = len(x)
         if self.fast:
             return self._control_fast(kernels.as_input(x), kernels.as_input(s_hat))
+        cfg = self.config
+        n = len(x)
         win = self._x_line.push(x)  # (N, I, L_x), win[n, i, l] = x_i(n - l)
         self._x_win = win
         y = self._taps(win, cfg.taps_w).reshape(n, -1) @ self._w2.T
@@ -286,12 +296,12 @@ class AdaptiveController:
             self._xe = kernels.fit_line(self._xe, self._taps_x - 1, n)
             self._ye = kernels.fit_line(self._ye, self.taps_s - 1, n)
             self._fe = kernels.fit_line(self._fe, self.config.taps_w - 1, n)
-            self._line_n = n
-        y, q = np.empty((n, self.j)), np.empty((n, self.k))
+            self._line_n, self._y_shape, self._q_shape = n, (n, self.j), (n, self.k)
+        y, q = np.empty(self._y_shape), np.empty(self._q_shape)
         kernels.control_frame(x, s_hat, self.w, self.q, self._xe, self._ye, self._fe,
                               self.use_q, self._q_control, y, q)
         self._pending_n = n
-        return ControlOutput(y=y, q=q)
+        return _control_output(y, q)
 
     def _update_fast(self, e: np.ndarray, e_w: np.ndarray, e_s: np.ndarray) -> None:
         """update() by the kernels (same arithmetic as the numpy form)."""
@@ -301,22 +311,24 @@ class AdaptiveController:
         n = len(e)
         if n != self._pending_n:
             raise ValueError(f'update() got {n} samples, control() {self._pending_n}')
-        e, e_w, e_s = kernels.as_input(e), kernels.as_input(e_w), kernels.as_input(e_s)
+        as_input = kernels.as_input
+        e, e_w, e_s = as_input(e), as_input(e_w), as_input(e_s)
         start, self.samples = self.samples, self.samples + n
-        first = max(0, cfg.adapt_after - start)  # samples of the frame before adaptation
+        first = cfg.adapt_after - start  # samples of the frame before adaptation (>= 0)
+        if first < 0:
+            first = 0
         sup = self.supervisor
         # Leakage factors as the numpy form computes them (Python float powers). Config
         # scalars go straight in (kernels.coerce_scalars made the float fields floats).
         leak_w = (1.0 - cfg.mu_w * cfg.leak_w) ** (n - first) if cfg.leak_w else 1.0
         leak_q = (1.0 - cfg.mu_q * cfg.leak_q) ** n if cfg.leak_q else 1.0
         fires, starts = kernels.controller_update(
-            e, e_w, e_s, self.gated, sup._state, sup.open, sup.fired, sup.started,
+            e, e_w, e_s, self.gated, sup._state, sup._flags,
             (1.0 - 1.0 / sup.tau) ** n if self.gated else 1.0, sup.ratio,
             sup.watchdog_factor, self._decentralized, self.w, self._fe,
             start + n > cfg.adapt_after, first, self._modified, cfg.mu_w, cfg.normalized,
             cfg.norm_eps, leak_w, self._q_kind, self.q, self._q_r, self._q_c, self._xe,
-            (1.0 - 1.0 / cfg.q_memory) ** n, cfg.q_reg, cfg.mu_q, cfg.normalize_q, leak_q,
-            self._rows)
+            (1.0 - 1.0 / cfg.q_memory) ** n, cfg.q_reg, cfg.mu_q, cfg.normalize_q, leak_q)
         if self.gated:
             sup.record(n, fires, starts)
         self._pending_n = 0

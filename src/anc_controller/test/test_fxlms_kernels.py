@@ -119,3 +119,14 @@ def test_errors():
     ctl.control(np.zeros((3, 2)), np.zeros((2, 2, 8)))
     with pytest.raises(ValueError):
         ctl.update(np.zeros((2, 2)), np.zeros((2, 2)), np.zeros((2, 2)))
+
+
+def test_fast_output_is_the_frozen_dataclass() -> None:
+    """control()'s output, built without the dataclass __init__, is a normal ControlOutput."""
+    from anc_controller.fxlms import ControlOutput
+    ctl = AdaptiveController(ControllerConfig(), 2, 2, 2, 8)
+    out = ctl.control(np.ones((3, 2)), np.zeros((2, 2, 8)))
+    assert type(out) is ControlOutput and out.y.shape == (3, 2) and out.q.shape == (3, 2)
+    assert dataclasses.asdict(out).keys() == {'y', 'q'}
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        out.y = out.q

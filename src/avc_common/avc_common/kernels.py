@@ -87,20 +87,18 @@ def warm_up() -> None:
     if _warm or not ENABLED:
         return
     n, f = 2, np.zeros
-    x, s3, xe, b1 = f((n, 1)), f((1, 1, 2)), f((1, 1 + n)), np.ones(1, dtype=bool)
+    x, s3, xe, b3 = f((n, 1)), f((1, 1, 2)), f((1, 1 + n)), np.ones((3, 1), dtype=bool)
     # The kernels the cores call from Python (the others are compiled into these).
     control_frame(x, s3, s3, s3, xe, xe.copy(), xe.copy(), True, True, f((n, 1)), f((n, 1)))
     scale_probe(x, 1.0, 1.0, 0, f((n, 1)))
     scale_probe(x, 1.0, f(1), 0, f((n, 1)))
-    controller_update(x, x, x, True, f((4, 1)), b1.copy(), b1.copy(), b1.copy(), 0.5, 0.0, 0.0,
-                      False, s3.copy(), xe.copy(), True, 0, True, 0.0, False, 1e-6, 1.0, 1,
-                      s3.copy(), f((2, 2)), f((2, 1)), xe, 1.0, 0.0, 0.0, True, 1.0,
-                      b1.copy())
-    identify_frame(x, x, x, s3.copy(), xe.copy(), True, f((n, 1)), f((n, 1)), f(1), f(1), True,
-                   f((4, 1)), b1.copy(), b1.copy(), b1.copy(), 0.5, 0.0, 0.0, False, s3.copy(),
-                   True, 1.0, 1.0, True, 0.5, 2, 1.0, 0.01, 0.01, 0.5, True, f(1), f(1),
-                   np.zeros(1, dtype=np.int64))
-    supervise(x, x, x, f((4, 1)), b1.copy(), b1.copy(), b1.copy(), 0.5, 0.0, 0.0, False)
+    controller_update(x, x, x, True, f((4, 1)), b3.copy(), 0.5, 0.0, 0.0, False, s3.copy(),
+                      xe.copy(), True, 0, True, 0.0, False, 1e-6, 1.0, 1, s3.copy(), f((2, 2)),
+                      f((2, 1)), xe, 1.0, 0.0, 0.0, True, 1.0)
+    identify_frame(x, x, x, s3.copy(), xe.copy(), True, f((n, 1)), f((n, 1)), True, f((4, 1)),
+                   b3.copy(), 0.5, 0.0, 0.0, False, s3.copy(), True, 1.0, 1.0, True, 0.5, 2,
+                   1.0, 0.01, 0.01, 0.5, True, f(5))
+    supervise(x, x, x, f((4, 1)), b3.copy(), 0.5, 0.0, 0.0, False)
     _warm = True
 
 
@@ -642,27 +640,28 @@ def update_s_hat(s_hat: np.ndarray, ve: np.ndarray, e_s: np.ndarray, diagonal: b
 
 @_jit
 def controller_update(e: np.ndarray, e_w: np.ndarray, e_s: np.ndarray, gated: bool,
-                      state: np.ndarray, is_open: np.ndarray, fired: np.ndarray,
-                      started: np.ndarray, gate_decay: float, ratio: float,
+                      state: np.ndarray, flags: np.ndarray, gate_decay: float, ratio: float,
                       watchdog_factor: float, decentralized: bool, w: np.ndarray,
                       fe: np.ndarray, adapt: bool, first: int, modified: bool, mu_w: float,
                       normalized: bool, norm_eps: float, leak_w: float, q_method: int,
                       qf: np.ndarray, r: np.ndarray, cq: np.ndarray, xe: np.ndarray,
                       lam: float, q_reg: float, mu_q: float, normalize_q: bool,
-                      leak_q: float, rows: np.ndarray) -> tuple[int, int]:
+                      leak_q: float) -> tuple[int, int]:
     """AdaptiveController.update in one call (see its numpy form for the equations).
 
     (gated) the supervisor on the frame, W reset where the watchdog fired; W adapted in the
     rows whose gate is open (adapt: past adapt_after; first: samples of the frame before it;
     leak_w: the frame's leakage factor of W); then Q (q_method 1: LS, 2: NLMS with the leakage
-    factor leak_q, 0: none). rows (J,) is scratch. Returns (watchdog fires, gate openings).
+    factor leak_q, 0: none). flags (3, G): the supervisor's is_open, fired, started.
+    Returns (watchdog fires, gate openings).
     """
     nj = w.shape[0]
+    is_open, fired = flags[0], flags[1]
     fires = starts = 0
-    rows[:] = True
+    rows = np.ones(nj, dtype=np.bool_)  # the W rows that adapt in this frame
     if gated:
-        fires, starts = supervise(e, e_w, e_s, state, is_open, fired, started, gate_decay,
-                                  ratio, watchdog_factor, decentralized)
+        fires, starts = supervise(e, e_w, e_s, state, flags, gate_decay, ratio,
+                                  watchdog_factor, decentralized)
         for j in range(nj):
             g = j if decentralized else 0
             if fired[g]:  # W reset; Q's LS statistics below (AdaptiveController._supervise)
@@ -688,35 +687,42 @@ def controller_update(e: np.ndarray, e_w: np.ndarray, e_s: np.ndarray, gated: bo
 @_jit
 def identify_frame(e: np.ndarray, v: np.ndarray, q: np.ndarray, s_hat: np.ndarray,
                    ve: np.ndarray, use_q: bool, e_w: np.ndarray, e_s: np.ndarray,
-                   vv: np.ndarray, ww: np.ndarray, gate: bool, state: np.ndarray,
-                   is_open: np.ndarray, fired: np.ndarray, started: np.ndarray,
-                   gate_decay: float, ratio: float, watchdog_factor: float, per_channel: bool,
+                   gate: bool, state: np.ndarray, flags: np.ndarray, gate_decay: float,
+                   ratio: float, watchdog_factor: float, per_channel: bool,
                    s_open: np.ndarray, learn: bool, leak: float, step_size: float,
                    normalize: bool, mu_s: float, taps: int, var: float, floor: float,
-                   track: float, probe_decay: float, after_preid: bool, p_v: np.ndarray,
-                   step: np.ndarray, hold: np.ndarray) -> tuple[int, int, float, float]:
+                   track: float, probe_decay: float, after_preid: bool,
+                   aux: np.ndarray) -> tuple[int, int, float, float]:
     """OnlineIdentifier.update in one call (see its numpy form for the equations).
 
     identify_errors, then (gate) the supervisor on the frame with the S_hat snapshot /
-    restore, then (learn) the step per sensor row and the S_hat update. p_v (G,) is the
-    probe-power state (G = J = K per_channel, else 1), step (K,) scratch, hold (1,) the samples
-    left without S_hat updates after a watchdog reset. Returns (watchdog fires, gate openings,
-    sum v'^2, sum e_w^2).
+    restore, then (learn) the step per sensor row and the S_hat update. flags (3, G): the
+    supervisor's is_open, fired, started. aux (J + K + G + K + 1,) holds, one after the other
+    (one array: fewer arguments to dispatch), vv (J,) and ww (K,) of identify_errors, p_v
+    (G,) the probe-power state (G = J = K per_channel, else 1), step (K,) scratch and hold the
+    samples left without S_hat updates after a watchdog reset (an integer, exact in float64).
+    Returns (watchdog fires, gate openings, sum v'^2, sum e_w^2).
     """
     nk, nj = s_hat.shape[0], s_hat.shape[1]
     n = e.shape[0]
+    is_open, fired, started = flags[0], flags[1], flags[2]
+    ng = state.shape[1]
+    vv, ww = aux[:nj], aux[nj:nj + nk]
+    p_v = aux[nj + nk:nj + nk + ng]
+    step = aux[nj + nk + ng:nj + nk + ng + nk]
+    hold = aux[nj + nk + ng + nk:]
     v_sum, w_sum = identify_errors(e, v, q, s_hat, ve, use_q, e_w, e_s, vv, ww)
     fires = starts = 0
     if gate:
-        fires, starts = supervise(e, e_w, e_s, state, is_open, fired, started, gate_decay,
-                                  ratio, watchdog_factor, per_channel)
+        fires, starts = supervise(e, e_w, e_s, state, flags, gate_decay, ratio,
+                                  watchdog_factor, per_channel)
         for k in range(nk):
             g = k if per_channel else 0
             if started[g]:  # snapshot the estimate that opened the gate
                 s_open[k] = s_hat[k]
             if fired[g]:  # watchdog: back to that estimate, no update for n + L_s samples
                 s_hat[k] = s_open[k]
-                hold[0] = n + taps
+                hold[0] = float(n + taps)
     if learn:
         step[:] = step_size
         if normalize and var > 0:
@@ -733,19 +739,21 @@ def identify_frame(e: np.ndarray, v: np.ndarray, q: np.ndarray, s_hat: np.ndarra
                     step[k] = step_size * track
         if hold[0] <= 0:
             update_s_hat(s_hat, ve, e_s, per_channel, leak, step)
-        hold[0] = max(0, hold[0] - n)
+        hold[0] = max(0.0, hold[0] - n)
     return fires, starts, v_sum, w_sum
 
 
 @_jit
 def supervise(e: np.ndarray, e_w: np.ndarray, e_s: np.ndarray, state: np.ndarray,
-              is_open: np.ndarray, fired: np.ndarray, started: np.ndarray, decay: float,
-              ratio: float, watchdog_factor: float, per_channel: bool) -> tuple[int, int]:
+              flags: np.ndarray, decay: float, ratio: float, watchdog_factor: float,
+              per_channel: bool) -> tuple[int, int]:
     """IdentificationSupervisor.update on one frame; returns (watchdog fires, openings).
 
     state (4, G) = P_es, P_m, P_w, P_open; G = K (per_channel: one per sensor) or 1 (mean over
-    all sensors). is_open, fired, started (G,) are updated in place.
+    all sensors). flags (3, G) bool = is_open, fired, started, updated in place (one array:
+    each array argument of a compiled call costs ~0.1-0.2 us of dispatch).
     """
+    is_open, fired, started = flags[0], flags[1], flags[2]
     n, nk = e.shape
     g_n = state.shape[1]
     fires = 0

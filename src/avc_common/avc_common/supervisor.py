@@ -44,13 +44,15 @@ class IdentificationSupervisor:
         g = channels if decentralized else 1
         self._state = np.zeros((4, g))  # the kernel's P_es, P_m, P_w, P_open (views below)
         self.p_es, self.p_m, self.p_w, self.p_open = self._state
-        self.open = np.full(g, not enabled)
+        # The kernels' flags (3, G): open, fired (the watchdog fired in the last frame),
+        # started (the gate opened in the last frame), as views below (one kernel argument).
+        self._flags = np.zeros((3, g), dtype=bool)
+        self._flags[0] = not enabled
+        self.open, self.fired, self.started = self._flags
         self.enabled = enabled
         self.samples = 0
         self.resets = 0
         self.opened_at: list[int] = []  # sample index (end of frame) of each opening
-        self.fired = np.zeros(g, dtype=bool)  # the watchdog fired in the last frame
-        self.started = np.zeros(g, dtype=bool)  # the gate opened in the last frame
         # The same as Python bools (cheaper to test per frame than ndarray.any()).
         self.any_open = not enabled
         self.any_fired = False
@@ -77,9 +79,9 @@ class IdentificationSupervisor:
         decay = (1.0 - 1.0 / self.tau) ** n
         if self.fast:
             # In place: the returned array is the state itself, valid until the next frame.
-            fires, starts = kernels.supervise(e, e_w, e_s, self._state, self.open, self.fired,
-                                              self.started, float(decay), self.ratio,
-                                              self.watchdog_factor, self.decentralized)
+            fires, starts = kernels.supervise(e, e_w, e_s, self._state, self._flags,
+                                              float(decay), self.ratio, self.watchdog_factor,
+                                              self.decentralized)
             self.samples -= n  # counted again by record()
             self.record(n, fires, starts)
             return self.open

@@ -103,6 +103,16 @@ class IdentifierOutput:
     e_s: np.ndarray
 
 
+def _identifier_output(e_w: np.ndarray, e_s: np.ndarray, _new=object.__new__) -> IdentifierOutput:
+    """IdentifierOutput(e_w=e_w, e_s=e_s) without the frozen dataclass's __init__ (~1 us per
+    frame: it sets each field through object.__setattr__); the same object."""
+    out = _new(IdentifierOutput)
+    d = out.__dict__
+    d['e_w'] = e_w
+    d['e_s'] = e_s
+    return out
+
+
 class OnlineIdentifier:
     """LMS identification of S_hat from the probe it injects; see the module docstring."""
 
@@ -151,12 +161,18 @@ class OnlineIdentifier:
         # ^ short-term power of the applied probe v' (prior: sigma^2)
         self.fast = kernels.ENABLED if fast is None else fast
         self._ve = np.zeros((self.j, config.taps - 1))  # kernel form: the v' line
-        self._step_buf = np.zeros(self.k)
+        # ... sized for frames of _frame_n samples (e, v of shapes _e_shape, _v_shape)
+        self._frame_n, self._e_shape, self._v_shape = 0, (0, self.k), (0, self.j)
+        # Kernel form: vv (J,), ww (K,), p_v (G,) (the kernel form of _p_v), the step scratch
+        # (K,) and hold (the kernel form of _hold) in one array (kernels.identify_frame's aux).
+        g = self.j if config.decentralized else 1
+        self._aux = np.zeros(self.j + self.k + g + self.k + 1)
+        self._vv, self._ww = self._aux[:self.j], self._aux[self.j:self.j + self.k]
+        self._p_v_fast = self._aux[self.j + self.k:self.j + self.k + g]
+        self._p_v_fast[:] = config.probe_variance
+        self._step_buf = self._aux[self.j + self.k + g:self.j + self.k + g + self.k]
         self._unit_buf, self._unit_at = np.zeros((0, self.j)), 0  # unit probe drawn ahead
-        self._vv, self._ww = np.zeros(self.j), np.zeros(self.k)
         self._s_open3 = self._s_open.reshape(self.s_hat.shape)  # view
-        self._p_v_fast = np.full(self.j if config.decentralized else 1, config.probe_variance,
-                                 dtype=float)  # kernel form of _p_v
         if self.fast:
             kernels.warm_up()
         self.supervisor = IdentificationSupervisor(config.gate_ratio, config.gate_tau,
@@ -185,8 +201,11 @@ class OnlineIdentifier:
                 if self.fast:
                     # In place on a fresh draw; an injected source is copied, not modified.
                     v = unit if self._source is None else np.empty_like(unit)
-                    gain = self.gain if isinstance(self.gain, np.ndarray) else float(self.gain)
-                    kernels.scale_probe(unit, self.sigma, gain, first, v)
+                    gain = self.gain
+                    if gain.__class__ is not np.ndarray:
+                        gain = float(gain)
+                    # math.sqrt: self.sigma, without the property's overhead
+                    kernels.scale_probe(unit, math.sqrt(cfg.probe_variance), gain, first, v)
                 else:
                     v = self.sigma * unit
                     v[first:] *= self.gain
@@ -232,22 +251,24 @@ class OnlineIdentifier:
         """update() by the kernels (same arithmetic as the numpy form)."""
         cfg = self.config
         n = len(e)
-        e, v = kernels.as_input(e), kernels.as_input(v)
+        as_input = kernels.as_input
+        e, v = as_input(e), as_input(v)
         use_q = cfg.use_q and q is not None
-        q = kernels.as_input(q) if use_q else e
-        if e.shape[1] != self.k or v.shape != (n, self.j) or q.shape != e.shape:
+        q = as_input(q) if use_q else e
+        if n != self._frame_n:  # frame length changed: the line and the frame shapes
+            self._ve = kernels.fit_line(self._ve, cfg.taps - 1, n)
+            self._frame_n, self._e_shape, self._v_shape = n, (n, self.k), (n, self.j)
+        e_shape = self._e_shape
+        if e.shape != e_shape or v.shape != self._v_shape or q.shape != e_shape:
             raise ValueError(f'update() needs e, q (N, {self.k}) and v (N, {self.j}), got '
                              f'{e.shape}, {q.shape}, {v.shape}')
-        if self._ve.shape[1] != cfg.taps - 1 + n:
-            self._ve = kernels.fit_line(self._ve, cfg.taps - 1, n)
-        e_w = np.empty((n, self.k))
-        e_s = np.empty((n, self.k)) if use_q else e_w
+        e_w = np.empty(e_shape)
+        e_s = np.empty(e_shape) if use_q else e_w
         sup = self.supervisor
         gate = cfg.gate
         # Config scalars go straight in (kernels.coerce_scalars made the float fields floats).
         fires, starts, _, w_sum = kernels.identify_frame(
-            e, v, q, self.s_hat, self._ve, use_q, e_w, e_s, self._vv, self._ww, gate,
-            sup._state, sup.open, sup.fired, sup.started,
+            e, v, q, self.s_hat, self._ve, use_q, e_w, e_s, gate, sup._state, sup._flags,
             (1.0 - 1.0 / sup.tau) ** n if gate else 1.0, sup.ratio, sup.watchdog_factor,
             sup.decentralized, self._s_open3,
             cfg.probe != 'off' or self.samples < cfg.preid_samples,
@@ -255,17 +276,22 @@ class OnlineIdentifier:
             cfg.mu_s / (cfg.taps * cfg.probe_variance) if cfg.probe_variance else 0.0,
             cfg.normalize_probe, cfg.mu_s, cfg.taps, cfg.probe_variance, cfg.probe_floor,
             cfg.track_factor, (1.0 - 1.0 / cfg.gate_tau) ** n,
-            self.samples + n > cfg.preid_samples, self._p_v_fast, self._step_buf, self._hold)
+            self.samples + n > cfg.preid_samples, self._aux)
         if gate:
             sup.record(n, fires, starts)
         if cfg.decentralized:
             self._finish(n, self._ww / (n * cfg.energy_ref ** 2))
         else:  # _finish, inlined (per-sample frames)
             gain = w_sum / (e_w.size * cfg.energy_ref ** 2)
-            self.gain = min(max(gain, cfg.gain_min), cfg.gain_max)
+            # = min(max(gain, gain_min), gain_max) (the same result, NaN included; cheaper)
+            if cfg.gain_min > gain:
+                gain = cfg.gain_min
+            if cfg.gain_max < gain:
+                gain = cfg.gain_max
+            self.gain = gain
             self.samples += n
             self._pending = None
-        return IdentifierOutput(e_w=e_w, e_s=e_s)
+        return _identifier_output(e_w, e_s)
 
     def _supervise(self, e: np.ndarray, e_w: np.ndarray, e_s: np.ndarray) -> np.ndarray | None:
         """Run the gate / watchdog; snapshot / restore S_hat; the gate state (None: no gate)."""

@@ -87,3 +87,19 @@ def test_shape_errors():
     ident = OnlineIdentifier(IdentifierConfig(), 2, 2)
     with pytest.raises(ValueError):
         ident.update(np.zeros((3, 2)), np.zeros((3, 1)), np.zeros((3, 2)))
+
+
+def test_fast_output_is_the_frozen_dataclass() -> None:
+    """update()'s output, built without the dataclass __init__, is a normal IdentifierOutput;
+    the supervisor's flags stay views of the kernel's flag array."""
+    from secondary_path_id.identifier import IdentifierOutput
+    ident = OnlineIdentifier(IdentifierConfig(taps=8), 2, 2)
+    v = ident.probe(3)
+    out = ident.update(np.ones((3, 2)), v, np.zeros((3, 2)))
+    assert type(out) is IdentifierOutput and out.e_w.shape == out.e_s.shape == (3, 2)
+    assert dataclasses.asdict(out).keys() == {'e_w', 'e_s'}
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        out.e_w = out.e_s
+    sup = ident.supervisor
+    for row, flag in zip(sup._flags, (sup.open, sup.fired, sup.started), strict=True):
+        assert np.shares_memory(row, flag)
