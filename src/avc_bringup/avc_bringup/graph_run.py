@@ -212,6 +212,7 @@ def run_graph(run_config: RunConfig, domain_id: int | None = None,
                                     f'{ {t: tap.count(t) for t in TOPIC_TYPES} }); logs in '
                                     f'{handle.log_dir}')
             ros.executor.spin_once(timeout_sec=0.05)
+            tap.drain()  # (also on the tap's timer; here each turn while the run completes)
         # Keep spinning while the plant finishes: its last /clock (the end of the run) and
         # /diagnostics come after the last frame, and only a spinning tap takes them.
         t_end = time.monotonic() + 30.0

@@ -89,6 +89,13 @@ class Recorder:
                 self.add_topic(topic, type_name)
         self._timer = (self.node.create_timer(discover_period, self.discover) if discover
                        else None)
+        from avc_common.node_base import DRAIN_PERIOD_S
+        self._drain_timer = self.node.create_timer(DRAIN_PERIOD_S, self.drain)
+
+    def drain(self) -> int:
+        """Take the messages an executor left queued (avc_common.node_base.drain_subscriptions)."""
+        from avc_common.node_base import drain_subscriptions
+        return drain_subscriptions(self._subs.values())
 
     def _resolve(self, topic: str) -> str:
         """The absolute name of a topic (relative names are under the node's namespace)."""

@@ -35,6 +35,7 @@ from typing import Any
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidHandle
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from std_msgs.msg import Float64
@@ -75,6 +76,9 @@ class AvcNode(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._diag_timer = self.create_timer(diagnostics_period, self.publish_diagnostics,
                                              clock=self._steady)
+        self._drain_timer = self.create_timer(DRAIN_PERIOD_S,
+                                              lambda: drain_subscriptions(self.subscriptions),
+                                              clock=self._steady)
 
     # -- configuration --------------------------------------------------------------------
     def declare_config(self, config: Any, prefix: str = '', read_only: Sequence[str] = (),
@@ -232,6 +236,35 @@ class AvcNode(Node):
             self.exit_code = code
             self.publish_diagnostics()
             self.finished.set_result(code)
+
+
+#: Period of the fallback take of queued messages [s of wall time] (drain_subscriptions).
+DRAIN_PERIOD_S = 0.05
+
+
+def drain_subscriptions(subscriptions: Any) -> int:
+    """Take and dispatch every message still queued in the given rclpy subscriptions; return
+    how many.
+
+    rclpy's EventsExecutor (Jazzy) sometimes loses a subscription's new-message event under
+    load: the message then stays in the reader's queue and no callback ever takes it (measured
+    here: a test tap missed 430 of 500 frames of one topic, all of them still queued; a lost
+    event of a lock-step input stalls the loop). Calling this on a timer takes them; a message
+    taken here is not seen again by the executor, whose late event then finds nothing.
+    """
+    taken = 0
+    for sub in list(subscriptions):
+        while True:
+            try:
+                with sub.handle:
+                    got = sub.handle.take_message(sub.msg_type, sub.raw)
+            except InvalidHandle:  # destroyed meanwhile: nothing to take
+                break
+            if got is None:
+                break
+            sub.callback(got[0])
+            taken += 1
+    return taken
 
 
 def _log_cpu(node: Node) -> None:
