@@ -2,7 +2,7 @@ rosbag2_bagfile_information:
   compression_format: ''
   compression_mode: ''
   custom_data:
-    avc/domain_id: '79'
+    avc/domain_id: '69'
     avc/graph: '"fir-benchmark"'
     avc/node_parameters: '{"plant": {"frame_size": 100, "fs": 10000.0, "plant": "fir-benchmark",
       "mode": "lockstep", "duration_s": 1.0, "plant_options": {"seed": 15793235383387715774},
@@ -22,7 +22,8 @@ rosbag2_bagfile_information:
       2.0, "track_factor": 0.01, "normalize_probe": true, "probe_floor": 0.01, "use_q":
       true, "leak_s": 0.0, "decentralized": false, "preid_samples": 0, "seed": 6195319269190327588},
       "driver": {"frame_size": 100, "fs": 10000.0, "num_actuators": 1, "num_errors":
-      1, "drive_subscribers": 2, "force_limit": 200.0}}'
+      1, "drive_subscribers": 2, "force_limit": 200.0, "current_limit": 10.0, "slew_rate":
+      0.0, "ramp_time_s": 0.05, "watchdog_timeout_s": 0.0}}'
     avc/published: '{"plant/reference": 100, "plant/error": 100, "plant/disturbance":
       100, "anc/control": 100, "spid/probe": 101, "spid/error_w": 100, "actuator/drive":
       100, "spid/estimate": 101}'
@@ -38,11 +39,11 @@ rosbag2_bagfile_information:
   files:
   - duration:
       nanoseconds: 1000000000
-    message_count: 961
+    message_count: 965
     path: bag.mcap
     starting_time:
       nanoseconds_since_epoch: 0
-  message_count: 961
+  message_count: 965
   relative_file_paths:
   - bag.mcap
   ros_distro: rosbags
@@ -257,29 +258,6 @@ rosbag2_bagfile_information:
       type: diagnostic_msgs/msg/DiagnosticArray
       type_description_hash: 
         RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e
-  - message_count: 1
-    topic_metadata:
-      name: /rosout
-      offered_qos_profiles:
-      - avoid_ros_namespace_conventions: false
-        deadline:
-          nsec: 0
-          sec: 0
-        depth: 1000
-        durability: transient_local
-        history: keep_last
-        lifespan:
-          nsec: 0
-          sec: 0
-        liveliness: automatic
-        liveliness_lease_duration:
-          nsec: 0
-          sec: 0
-        reliability: reliable
-      serialization_format: cdr
-      type: rcl_interfaces/msg/Log
-      type_description_hash: 
-        RIHS01_e28ce254ca8abc06abf92773b74602cdbf116ed34fbaf294fb9f81da9f318eac
   - message_count: 101
     topic_metadata:
       name: /clock
@@ -303,16 +281,16 @@ rosbag2_bagfile_information:
       type: rosgraph_msgs/msg/Clock
       type_description_hash: 
         RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564
-  - message_count: 9
+  - message_count: 1
     topic_metadata:
-      name: /monitor/error_power_db
+      name: /plant/true_path
       offered_qos_profiles:
       - avoid_ros_namespace_conventions: false
         deadline:
           nsec: 0
           sec: 0
         depth: 1000
-        durability: volatile
+        durability: transient_local
         history: keep_last
         lifespan:
           nsec: 0
@@ -323,10 +301,33 @@ rosbag2_bagfile_information:
           sec: 0
         reliability: reliable
       serialization_format: cdr
-      type: std_msgs/msg/Float64
+      type: avc_interfaces/msg/SecondaryPath
       type_description_hash: 
-        RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a
-  - message_count: 10
+        RIHS01_9a476706115be6e6afefa83824ca53dda59d00eeb088205ca63f340c40ec19a0
+  - message_count: 3
+    topic_metadata:
+      name: /rosout
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 0
+          sec: 0
+        depth: 1000
+        durability: transient_local
+        history: keep_last
+        lifespan:
+          nsec: 0
+          sec: 0
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 0
+          sec: 0
+        reliability: reliable
+      serialization_format: cdr
+      type: rcl_interfaces/msg/Log
+      type_description_hash: 
+        RIHS01_e28ce254ca8abc06abf92773b74602cdbf116ed34fbaf294fb9f81da9f318eac
+  - message_count: 9
     topic_metadata:
       name: /monitor/missed_frames
       offered_qos_profiles:
@@ -351,7 +352,7 @@ rosbag2_bagfile_information:
         RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a
   - message_count: 8
     topic_metadata:
-      name: /monitor/probe_gain
+      name: /monitor/attenuation_db
       offered_qos_profiles:
       - avoid_ros_namespace_conventions: false
         deadline:
@@ -373,6 +374,75 @@ rosbag2_bagfile_information:
       type_description_hash: 
         RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a
   - message_count: 8
+    topic_metadata:
+      name: /monitor/clipped_samples
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 0
+          sec: 0
+        depth: 1000
+        durability: volatile
+        history: keep_last
+        lifespan:
+          nsec: 0
+          sec: 0
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 0
+          sec: 0
+        reliability: reliable
+      serialization_format: cdr
+      type: std_msgs/msg/Float64
+      type_description_hash: 
+        RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a
+  - message_count: 8
+    topic_metadata:
+      name: /monitor/error_power_db
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 0
+          sec: 0
+        depth: 1000
+        durability: volatile
+        history: keep_last
+        lifespan:
+          nsec: 0
+          sec: 0
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 0
+          sec: 0
+        reliability: reliable
+      serialization_format: cdr
+      type: std_msgs/msg/Float64
+      type_description_hash: 
+        RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a
+  - message_count: 7
+    topic_metadata:
+      name: /monitor/probe_gain
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 0
+          sec: 0
+        depth: 1000
+        durability: volatile
+        history: keep_last
+        lifespan:
+          nsec: 0
+          sec: 0
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 0
+          sec: 0
+        reliability: reliable
+      serialization_format: cdr
+      type: std_msgs/msg/Float64
+      type_description_hash: 
+        RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a
+  - message_count: 7
     topic_metadata:
       name: /monitor/s_hat_norm
       offered_qos_profiles:
@@ -395,55 +465,9 @@ rosbag2_bagfile_information:
       type: std_msgs/msg/Float64
       type_description_hash: 
         RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a
-  - message_count: 8
+  - message_count: 7
     topic_metadata:
       name: /monitor/w_norm
-      offered_qos_profiles:
-      - avoid_ros_namespace_conventions: false
-        deadline:
-          nsec: 0
-          sec: 0
-        depth: 1000
-        durability: volatile
-        history: keep_last
-        lifespan:
-          nsec: 0
-          sec: 0
-        liveliness: automatic
-        liveliness_lease_duration:
-          nsec: 0
-          sec: 0
-        reliability: reliable
-      serialization_format: cdr
-      type: std_msgs/msg/Float64
-      type_description_hash: 
-        RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a
-  - message_count: 5
-    topic_metadata:
-      name: /monitor/attenuation_db
-      offered_qos_profiles:
-      - avoid_ros_namespace_conventions: false
-        deadline:
-          nsec: 0
-          sec: 0
-        depth: 1000
-        durability: volatile
-        history: keep_last
-        lifespan:
-          nsec: 0
-          sec: 0
-        liveliness: automatic
-        liveliness_lease_duration:
-          nsec: 0
-          sec: 0
-        reliability: reliable
-      serialization_format: cdr
-      type: std_msgs/msg/Float64
-      type_description_hash: 
-        RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a
-  - message_count: 5
-    topic_metadata:
-      name: /monitor/clipped_samples
       offered_qos_profiles:
       - avoid_ros_namespace_conventions: false
         deadline:
