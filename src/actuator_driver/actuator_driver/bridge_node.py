@@ -46,7 +46,7 @@ from actuator_driver.drive import GmaConfig, GmaModel
 from avc_common.config import ConfigError, param
 from avc_common.frames import encode_frame, stamp
 from avc_common.node_base import AvcNode, run_node
-from avc_common.qos import LOCKSTEP
+from avc_common.qos import CLOCK, LOCKSTEP, LOCKSTEP_PUB
 from avc_interfaces.msg import SignalFrame
 
 #: Node parameters passed to the loopback's FIR benchmark core (as the plant node's).
@@ -168,12 +168,12 @@ class BridgeNode(AvcNode):
         except BackendError as err:
             raise ConfigError(str(err)) from None
         self.num_frames = round(cfg.duration_s * self.fs / self.n) if cfg.duration_s else 0
-        self.pub_ref = self.create_publisher(SignalFrame, 'plant/reference', LOCKSTEP)
-        self.pub_err = self.create_publisher(SignalFrame, 'plant/error', LOCKSTEP)
-        self.pub_dist = self.create_publisher(SignalFrame, 'plant/disturbance', LOCKSTEP)
-        self.pub_out = (self.create_publisher(SignalFrame, 'bridge/output', LOCKSTEP)
+        self.pub_ref = self.create_publisher(SignalFrame, 'plant/reference', LOCKSTEP_PUB)
+        self.pub_err = self.create_publisher(SignalFrame, 'plant/error', LOCKSTEP_PUB)
+        self.pub_dist = self.create_publisher(SignalFrame, 'plant/disturbance', LOCKSTEP_PUB)
+        self.pub_out = (self.create_publisher(SignalFrame, 'bridge/output', LOCKSTEP_PUB)
                         if cfg.publish_output else None)
-        self.pub_clock = self.create_publisher(Clock, '/clock', 10)
+        self.pub_clock = self.create_publisher(Clock, '/clock', CLOCK)
         self.join = self.make_join('drive', frame_size=self.n, fs=self.fs, paced=True)
         self.join.add_input('drive', j)
         self.sub_drive = self.create_subscription(SignalFrame, 'actuator/drive', self._on_drive,

@@ -44,7 +44,7 @@ from avc_common.config import ConfigError, param, validate
 from avc_common.frames import encode_frame
 from avc_common.node_base import AvcNode, run_node
 from avc_common.params import ConfigParameters
-from avc_common.qos import LOCKSTEP
+from avc_common.qos import LOCKSTEP, LOCKSTEP_PUB
 from avc_interfaces.msg import SignalFrame
 
 #: Wall-clock period of the watchdog check [s].
@@ -95,8 +95,8 @@ class DriverNode(AvcNode, LifecycleNode):
         self._names = [f'u{i}' for i in range(self.j)]
         self.join = self.make_join('drive', frame_size=self.n, fs=self.fs)
         self.join.add_input('control', self.j + cfg.num_errors).add_input('probe', self.j)
-        self.pub_drive = self.create_publisher(SignalFrame, 'actuator/drive', LOCKSTEP)
-        self.pub_current = (self.create_publisher(SignalFrame, 'actuator/current', LOCKSTEP)
+        self.pub_drive = self.create_publisher(SignalFrame, 'actuator/drive', LOCKSTEP_PUB)
+        self.pub_current = (self.create_publisher(SignalFrame, 'actuator/current', LOCKSTEP_PUB)
                             if cfg.publish_current else None)
         sub_c = self.create_subscription(SignalFrame, 'anc/control', self._on_control, LOCKSTEP)
         sub_p = self.create_subscription(SignalFrame, 'spid/probe', self._on_probe, LOCKSTEP)

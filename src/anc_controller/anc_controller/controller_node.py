@@ -32,7 +32,7 @@ from anc_controller.fxlms import AdaptiveController, ControllerConfig
 from avc_common.config import ConfigError, param
 from avc_common.frames import FrameError, decode_secondary_path, frame_to_cdr
 from avc_common.node_base import AvcNode, run_node
-from avc_common.qos import ESTIMATE, LOCKSTEP
+from avc_common.qos import ESTIMATE, LOCKSTEP, LOCKSTEP_PUB
 from avc_interfaces.msg import SecondaryPath, SignalFrame
 
 
@@ -99,7 +99,7 @@ class ControllerNode(AvcNode):
         self.join_update.add_input('error', k).add_input('error_w', 2 * k)
         self._ready: deque[tuple[int, dict[str, Any]]] = deque()
         self._next_control = 0  # first_sample of the next frame allowed to be controlled
-        self.pub_control = self.create_publisher(SignalFrame, 'anc/control', LOCKSTEP)
+        self.pub_control = self.create_publisher(SignalFrame, 'anc/control', LOCKSTEP_PUB)
         # raw=True: the callbacks get the CDR bytes, decoded by avc_common.frames (no Python
         # message is built; the same values, see frames.py)
         subs = {t: self.create_subscription(cls, t, cb, qos, raw=True) for t, cls, cb, qos in (

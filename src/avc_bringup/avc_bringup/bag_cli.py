@@ -192,6 +192,8 @@ def _param_from_files(spec: Any, name: str) -> Any:
 #: the recorder's readers must have matched the plant's writers too (a sample sent before is
 #: only repaired at a heartbeat, by then overwritten in the writer's depth-10 history).
 RECORD_START_DELAY_S = 1.0
+#: ... and its wait for the recorder's acknowledgement of the last frames [s].
+RECORD_ACK_TIMEOUT_S = 10.0
 
 
 def add_recorder_subscribers(graph: Any, count: int = 1) -> None:
@@ -203,6 +205,9 @@ def add_recorder_subscribers(graph: Any, count: int = 1) -> None:
             current = spec.parameters.get('start_delay_s', _param_from_files(spec,
                                                                              'start_delay_s'))
             spec.parameters['start_delay_s'] = max(float(current or 0.3), RECORD_START_DELAY_S)
+            # ... and at the end it waits for the recorder's acknowledgement of the last frames
+            # (a lagging recorder's lost samples are repaired at a later heartbeat)
+            spec.parameters['ack_timeout_s'] = RECORD_ACK_TIMEOUT_S
         for name, default in SUBSCRIBER_PARAMS.get(spec.name, {}).items():
             current = spec.parameters.get(name)
             if current is None:

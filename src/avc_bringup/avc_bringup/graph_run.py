@@ -152,6 +152,10 @@ class _Rclpy:
             self.rclpy.try_shutdown(context=self.context)
 
 
+#: The plant's wait for the tap's acknowledgement of the last frames [s] (graph runs with a tap).
+TAP_ACK_TIMEOUT_S = 10.0
+
+
 def run_graph(run_config: RunConfig, domain_id: int | None = None,
               record_dir: str | Path | None = None, timeout: float | None = None,
               log_dir: str | Path | None = None, graph: str | None = None) -> GraphResult:
@@ -172,6 +176,10 @@ def run_graph(run_config: RunConfig, domain_id: int | None = None,
     run = run_config
     total, n = total_samples(run), run.frame
     description = graph_for_run(run, extra_subscribers=1, graph=graph)
+    # The tap is not in the lock-step loop: when it lags, samples it lost in transport are only
+    # repaired at a later heartbeat; the plant waits (up to this long) for its acknowledgements.
+    plant = next(spec for spec in description.nodes if spec.name == 'plant')
+    plant.parameters['ack_timeout_s'] = TAP_ACK_TIMEOUT_S
     domain = default_domain_id() if domain_id is None else int(domain_id)
     if timeout is None:
         timeout = 60.0 + 20.0 * total / run.fs

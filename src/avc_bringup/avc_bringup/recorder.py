@@ -110,7 +110,9 @@ class Recorder:
         if full in self._subs:
             return
         if qos is None:
-            durable = type_name.endswith('/SecondaryPath')
+            # transient local: frames and estimates sent before this reader's side of the
+            # match completed still arrive (the writers keep them, avc_common.qos.LOCKSTEP_PUB)
+            durable = type_name.endswith(('/SecondaryPath', '/SignalFrame'))
             qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DEPTH,
                              reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL if durable

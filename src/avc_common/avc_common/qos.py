@@ -6,8 +6,18 @@
   that loop: a reliable writer drops a sample from its history when newer ones push it out,
   acknowledged or not (DESIGN.md §8), so the depth is what a lagging recorder may fall behind
   (1000 frames) without losing one; the joins detect gaps.
+* :data:`LOCKSTEP_PUB`: the publishers of those frames: the same, but transient local, so that a
+  recorder or tap whose own side of a match completes late (discovery is not symmetric: the
+  plant may already count the tap's reader, and start, while the tap has not yet matched the
+  plant's writer) still gets the frames sent before, up to :data:`LOCKSTEP_DEPTH`. The nodes'
+  readers stay volatile (:data:`LOCKSTEP`, compatible), so a node never receives history.
 * :data:`ESTIMATE`: the secondary-path estimate. Reliable + transient local, depth 1: a late
   joiner (a monitor, the controller at start) gets the estimate in force.
+* :data:`ESTIMATE_PUB`: the estimate's publisher: the same with depth :data:`LOCKSTEP_DEPTH`,
+  so that a recorder gets every estimate even when it lags (a reader of depth 1, the
+  controller, still gets only the one in force when it joins late).
+* :data:`CLOCK`: the plant's ``/clock``: reliable, volatile, depth :data:`LOCKSTEP_DEPTH` (a
+  recorder that lags gets every tick; best-effort readers such as rclpy's time source match).
 * :data:`SENSOR`: raw hardware taps (best effort, keep last 5: rclpy's SensorData profile).
 * :data:`RECORDER`: the bag recorder's subscriptions. Reliable, keep last :data:`RECORDER_DEPTH`
   (>= 1000: nothing lost at 10 kHz in the measurement of DESIGN.md §8).
@@ -31,10 +41,18 @@ LOCKSTEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=LOCKSTEP_DEPTH,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 
+LOCKSTEP_PUB = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=LOCKSTEP_DEPTH,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 ESTIMATE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
+ESTIMATE_PUB = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=LOCKSTEP_DEPTH,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+CLOCK = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=LOCKSTEP_DEPTH,
+                   reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 SENSOR = qos_profile_sensor_data
 
 RECORDER = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=RECORDER_DEPTH,
@@ -46,5 +64,6 @@ MONITOR = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                      durability=DurabilityPolicy.VOLATILE)
 
 #: Profiles by name, for parameters such as ``frame_qos: 'lockstep' | 'sensor'``.
-PROFILES = {'lockstep': LOCKSTEP, 'estimate': ESTIMATE, 'sensor': SENSOR, 'recorder': RECORDER,
+PROFILES = {'lockstep': LOCKSTEP, 'lockstep_pub': LOCKSTEP_PUB, 'estimate': ESTIMATE,
+            'estimate_pub': ESTIMATE_PUB, 'sensor': SENSOR, 'recorder': RECORDER,
             'monitor': MONITOR}

@@ -46,7 +46,7 @@ from avc_common.frames import (
     stamp,
 )
 from avc_common.node_base import AvcNode, run_node
-from avc_common.qos import ESTIMATE, LOCKSTEP
+from avc_common.qos import CLOCK, ESTIMATE, LOCKSTEP, LOCKSTEP_PUB
 from avc_interfaces.msg import SecondaryPath, SignalFrame
 from gear_plant_sim.factory import PLANTS, make_plant
 
@@ -198,11 +198,11 @@ class PlantNode(AvcNode):
         self.frame = 0
         self._u_last = np.zeros((self.n, self.plant.num_actuators))
         self._power = PowerWindow()
-        self.pub_ref = self.create_publisher(SignalFrame, 'plant/reference', LOCKSTEP)
-        self.pub_err = self.create_publisher(SignalFrame, 'plant/error', LOCKSTEP)
-        self.pub_dist = self.create_publisher(SignalFrame, 'plant/disturbance', LOCKSTEP)
-        self.pub_clock = self.create_publisher(Clock, '/clock', 10)
-        self.pub_states = (self.create_publisher(SignalFrame, 'plant/states', LOCKSTEP)
+        self.pub_ref = self.create_publisher(SignalFrame, 'plant/reference', LOCKSTEP_PUB)
+        self.pub_err = self.create_publisher(SignalFrame, 'plant/error', LOCKSTEP_PUB)
+        self.pub_dist = self.create_publisher(SignalFrame, 'plant/disturbance', LOCKSTEP_PUB)
+        self.pub_clock = self.create_publisher(Clock, '/clock', CLOCK)
+        self.pub_states = (self.create_publisher(SignalFrame, 'plant/states', LOCKSTEP_PUB)
                            if cfg.publish_states else None)
         self.pub_true_path = (self.create_publisher(SecondaryPath, 'plant/true_path', ESTIMATE)
                               if cfg.true_path_taps and hasattr(self.plant, 'secondary_path')

@@ -18,7 +18,7 @@ import numpy as np
 from avc_common.config import param
 from avc_common.frames import frame_to_cdr, secondary_path_to_cdr
 from avc_common.node_base import AvcNode, run_node
-from avc_common.qos import ESTIMATE, LOCKSTEP
+from avc_common.qos import ESTIMATE_PUB, LOCKSTEP, LOCKSTEP_PUB
 from avc_interfaces.msg import SecondaryPath, SignalFrame
 from secondary_path_id.identifier import IdentifierConfig, OnlineIdentifier
 
@@ -59,9 +59,9 @@ class IdentifierNode(AvcNode):
         self._probes: dict[int, np.ndarray] = {}
         self.join = self.make_join('update', frame_size=self.n, fs=self.fs)
         self.join.add_input('error', k).add_input('control', j + k)
-        self.pub_probe = self.create_publisher(SignalFrame, 'spid/probe', LOCKSTEP)
-        self.pub_error_w = self.create_publisher(SignalFrame, 'spid/error_w', LOCKSTEP)
-        self.pub_estimate = self.create_publisher(SecondaryPath, 'spid/estimate', ESTIMATE)
+        self.pub_probe = self.create_publisher(SignalFrame, 'spid/probe', LOCKSTEP_PUB)
+        self.pub_error_w = self.create_publisher(SignalFrame, 'spid/error_w', LOCKSTEP_PUB)
+        self.pub_estimate = self.create_publisher(SecondaryPath, 'spid/estimate', ESTIMATE_PUB)
         sub_e = self.create_subscription(SignalFrame, 'plant/error', self._on_error, LOCKSTEP,
                                          raw=True)  # CDR bytes, decoded by the join
         sub_c = self.create_subscription(SignalFrame, 'anc/control', self._on_control, LOCKSTEP,
