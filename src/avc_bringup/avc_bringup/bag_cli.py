@@ -259,25 +259,12 @@ def run_fields_for(graph_name: str, runs: Sequence[str], duration: float | None)
     """The RunConfig (as a dict) a run_config graph is launched with (as the launcher's
     ``apply_run_config`` builds it, presets included), or None."""
     from avc_bringup import launcher
-    from avc_bringup.pipeline import RunConfig
     g = launcher.load_graph(graph_name)
     if g.run_config is None:
         return None
-    fields = dict(g.run_config)
-    for item in runs:
-        k, v = launcher._parse_assignment(item, '--run')
-        fields[k] = v
-    if duration is not None:
-        fields['duration_s'] = float(duration)
-    for name in ('harmonics', 'speed_steps'):
-        if isinstance(fields.get(name), list):
-            fields[name] = tuple(tuple(h) for h in fields[name])
-    preset = fields.pop('preset', None)
-    presets = getattr(launcher, 'RUN_PRESETS', {})
     try:
-        run = presets[preset](**fields) if preset else RunConfig(**fields)
-        return run.to_dict()
-    except (KeyError, TypeError, ValueError):
+        return launcher.run_config_of(g, runs, duration).to_dict()
+    except launcher.GraphError:
         return None
 
 

@@ -250,8 +250,24 @@ def apply_run_config(graph: Graph, runs: Iterable[str] = (),
             raise GraphError(f'graph {graph.name!r} has no run_config: --run cannot be used')
         return
     from avc_bringup.graph_params import node_parameters
+    run = run_config_of(graph, runs, duration)
+    try:
+        params = node_parameters(run)
+    except (TypeError, ValueError) as err:
+        raise GraphError(f'run_config: {err}') from None
+    for node, values in params.items():
+        graph.node(node).parameters.update(values)
+    graph.run_config = None
+
+
+def run_config_of(graph: Graph, runs: Sequence[str] = (), duration: float | None = None) -> Any:
+    """The RunConfig of a graph with a ``run_config`` (presets included), with the ``--run``
+    assignments and ``duration`` applied.
+
+    :raises GraphError: for an unknown preset or field, or a bad value.
+    """
     from avc_bringup.pipeline import RunConfig
-    fields = dict(graph.run_config)
+    fields = dict(graph.run_config or {})
     for item in runs:
         key, value = _parse_assignment(item, '--run')
         fields[key] = value
@@ -268,13 +284,9 @@ def apply_run_config(graph: Graph, runs: Iterable[str] = (),
     if unknown:
         raise GraphError(f'run_config: unknown field(s) {unknown}; known: {sorted(known)}')
     try:
-        run = RUN_PRESETS[preset](**fields) if preset else RunConfig(**fields)
-        params = node_parameters(run)
+        return RUN_PRESETS[preset](**fields) if preset else RunConfig(**fields)
     except (TypeError, ValueError) as err:
         raise GraphError(f'run_config: {err}') from None
-    for node, values in params.items():
-        graph.node(node).parameters.update(values)
-    graph.run_config = None
 
 
 def swap_plant(graph: Graph, plant: str = 'sim', backend: str | None = None) -> None:
