@@ -226,8 +226,7 @@ def main(argv: list[str] | None = None) -> int:
     e, d = result.e, result.d
     diverged = bool(result.diverged)
     rows += [(f'{label}: diverged', diverged),
-             (f'{label}: broadband attenuation (last 20 %)'
-              + (', all lines (4-12 f_m are not in the reference)' if gearbox else ''),
+             (f'{label}: broadband attenuation (last 20 %)' + ('*' if gearbox else ''),
               fmt_db(None if diverged else metrics.attenuation_db(e, d)))]
     t20 = None if diverged else metrics.time_to_db(e, d, cfg.fs)
     if not gearbox:
@@ -236,6 +235,8 @@ def main(argv: list[str] | None = None) -> int:
     print(format_table(rows))
     if gearbox and not diverged:
         lines, ok = gearbox_rows(cfg, e, d)
+        print('* all lines: the harmonics 4-12 f_m, which the reference does not contain, '
+              'dominate it')
         print('\n' + '\n'.join(lines))
         print(f'\nissue 4 acceptance ({label}): {"met" if ok else "NOT met"}')
         if not ok and status == 0:
