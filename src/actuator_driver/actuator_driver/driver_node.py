@@ -27,10 +27,9 @@ core's guard zeroes it). State and counters are on /diagnostics.
 
 from __future__ import annotations
 
-import array
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -41,7 +40,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from actuator_driver.drive import DriveConfig, DriveCore, GmaConfig
 from avc_common.config import ConfigError, param, validate
-from avc_common.frames import encode_frame
+from avc_common.frames import FrameError, decode_frame, frame_to_cdr
 from avc_common.node_base import AvcNode, run_node
 from avc_common.params import ConfigParameters
 from avc_common.qos import LOCKSTEP, LOCKSTEP_PUB
@@ -98,8 +97,11 @@ class DriverNode(AvcNode, LifecycleNode):
         self.pub_drive = self.create_publisher(SignalFrame, 'actuator/drive', LOCKSTEP_PUB)
         self.pub_current = (self.create_publisher(SignalFrame, 'actuator/current', LOCKSTEP_PUB)
                             if cfg.publish_current else None)
-        sub_c = self.create_subscription(SignalFrame, 'anc/control', self._on_control, LOCKSTEP)
-        sub_p = self.create_subscription(SignalFrame, 'spid/probe', self._on_probe, LOCKSTEP)
+        # raw=True: CDR bytes, decoded by avc_common.frames (no Python message is built)
+        sub_c = self.create_subscription(SignalFrame, 'anc/control', self._on_control, LOCKSTEP,
+                                         raw=True)
+        sub_p = self.create_subscription(SignalFrame, 'spid/probe', self._on_probe, LOCKSTEP,
+                                         raw=True)
         self.create_subscription(Bool, 'actuator/emergency_stop', self._on_estop_topic, 10)
         self.create_service(Trigger, '~/emergency_stop', self._srv_estop)
         self.create_service(Trigger, '~/reset', self._srv_reset)
@@ -226,17 +228,21 @@ class DriverNode(AvcNode, LifecycleNode):
         if name == 'monitor_decimation':
             self.monitor_decimation = value
 
-    def _on_control(self, msg: SignalFrame) -> None:
-        data = np.asarray(msg.data)
-        if not np.isfinite(data).all():
+    def _on_control(self, raw: bytes) -> None:
+        try:
+            frame = decode_frame(raw, finite=False)
+        except FrameError as err:
+            self.join.refuse('control', err)
+            return
+        if not np.isfinite(frame.data).all():
             # keep it from the join (which would refuse it and stall the frame): the core's
             # guard zeroes the frame and counts it
-            self._nonfinite[int(msg.first_sample)] = data.reshape(-1, int(msg.channels))[:, :self.j]
-            msg.data = array.array('d', bytes(8 * data.size))
-        self._drive(self.join.offer('control', msg))
+            self._nonfinite[frame.first_sample] = np.array(frame.data[:, :self.j])
+            frame = replace(frame, data=np.zeros_like(frame.data))
+        self._drive(self.join.offer('control', frame))
 
-    def _on_probe(self, msg: SignalFrame) -> None:
-        self._drive(self.join.offer('probe', msg))
+    def _on_probe(self, raw: bytes) -> None:
+        self._drive(self.join.offer('probe', raw))
 
     def _drive(self, done: list[tuple[int, dict[str, Any]]]) -> None:
         self._pending.extend(done)
@@ -258,9 +264,9 @@ class DriverNode(AvcNode, LifecycleNode):
             self._publish(k0, u)
 
     def _publish(self, k0: int, u: np.ndarray) -> None:
-        self.pub_drive.publish(encode_frame(u, k0, self.fs, self._names))
+        self.pub_drive.publish(frame_to_cdr(u, k0, self.fs, self._names))
         if self.pub_current is not None and self.core is not None:
-            self.pub_current.publish(encode_frame(self.core.current(u), k0, self.fs,
+            self.pub_current.publish(frame_to_cdr(self.core.current(u), k0, self.fs,
                                                   self._names))
         self.last_driven = k0
         for k in [k for k in self._ref_times if k <= k0]:

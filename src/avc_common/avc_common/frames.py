@@ -166,7 +166,7 @@ def check_frame(frame: Frame, channels: int | None = None, fs: float | None = No
 
 
 def decode_frame(msg: SignalFrame | bytes, channels: int | None = None, fs: float | None = None,
-                 length: int | None = None) -> Frame:
+                 length: int | None = None, finite: bool = True) -> Frame:
     """Decode and validate a SignalFrame.
 
     :param msg: the message (or any object with the same fields), or its serialized CDR bytes
@@ -174,6 +174,7 @@ def decode_frame(msg: SignalFrame | bytes, channels: int | None = None, fs: floa
     :param channels: expected C (None: any).
     :param fs: expected sample rate [Hz] (None: any positive rate).
     :param length: expected N (None: any N >= 1).
+    :param finite: refuse a frame with a NaN or Inf (False: the caller guards them itself).
     :return: the frame, with a read-only (N, C) view of the samples.
     :raises FrameError: naming what is wrong (reason in :data:`REASONS`).
     """
@@ -196,7 +197,7 @@ def decode_frame(msg: SignalFrame | bytes, channels: int | None = None, fs: floa
     frame = Frame(first_sample=int(msg.first_sample), fs=rate, data=data, channel_names=names,
                   frame_id=msg.header.frame_id)
     check_frame(frame, channels, fs, length)
-    if not np.isfinite(data).all():
+    if finite and not np.isfinite(data).all():
         bad = np.argwhere(~np.isfinite(data))[0]
         raise FrameError('non-finite', f'non-finite value {data[tuple(bad)]} at sample {bad[0]}, '
                          f'channel {bad[1]}')
@@ -356,6 +357,10 @@ class _FrameFields:
 
     @classmethod
     def from_cdr(cls, raw: bytes | bytearray | memoryview) -> _FrameFields:
+        if isinstance(raw, bytes) and len(raw) >= 48 and raw[:2] == b'\x00\x01':
+            fast = _frame_fields_le(raw)
+            if fast is not None:
+                return fast
         r = _CdrReader(raw, 'SignalFrame')
         r.unpack('iI', 4)  # header.stamp: first_sample / fs, redundant
         frame_id = r.string()
@@ -364,6 +369,42 @@ class _FrameFields:
         (count,) = r.unpack('I', 4)
         names = tuple(r.string() for _ in range(min(count, 4096)))
         return cls(_Header(frame_id), first_sample, rate, channels, names, r.doubles())
+
+
+_U32 = struct.Struct('<I')
+_QDII = struct.Struct('<QdII')  # first_sample, sample_rate, channels, len(channel_names)
+
+
+def _frame_fields_le(raw: bytes) -> _FrameFields | None:
+    """The usual case of _FrameFields.from_cdr in a few precompiled unpacks (little endian,
+    in bounds); None sends anything unusual to the general reader (which names the fault)."""
+    try:
+        n = _U32.unpack_from(raw, 12)[0]  # frame_id length (after the 8-byte stamp)
+        off = 16 + n
+        if n < 1 or off > len(raw):
+            return None
+        frame_id = raw[16:off - 1].decode(errors='replace')
+        off += -(off - 4) % 8
+        first_sample, rate, channels, count = _QDII.unpack_from(raw, off)
+        off += 24
+        names = []
+        for _ in range(count):
+            off += -(off - 4) % 4
+            m = _U32.unpack_from(raw, off)[0]
+            if m < 1 or off + 4 + m > len(raw):
+                return None
+            names.append(raw[off + 4:off + 3 + m].decode(errors='replace'))
+            off += 4 + m
+        off += -(off - 4) % 4
+        values = _U32.unpack_from(raw, off)[0]
+        off += 4
+        off += -(off - 4) % 8
+        if off + 8 * values > len(raw):
+            return None
+    except struct.error:
+        return None
+    data = np.frombuffer(raw, dtype='<f8', count=values, offset=off)
+    return _FrameFields(_Header(frame_id), first_sample, rate, channels, tuple(names), data)
 
 
 @dataclass(frozen=True)
@@ -396,15 +437,25 @@ def frame_to_cdr(samples: np.ndarray, first_sample: int, fs: float,
         raise ValueError(f'a frame must be an (N, C) array, got shape {arr.shape}')
     if channel_names and len(channel_names) != arr.shape[1]:
         raise ValueError(f'{len(channel_names)} channel names for {arr.shape[1]} channels')
-    w = _CdrWriter()
-    w.pack('iI', 4, *stamp_parts(first_sample, fs))
-    w.string(frame_id)
-    w.pack('QdI', 8, int(first_sample), float(fs), arr.shape[1])
-    w.pack('I', 4, len(channel_names))
+    # Written in one pass with the alignment worked out here (the layout of _CdrWriter, which
+    # test_frames.py checks against rclpy); offsets below are relative to the payload start.
+    fid = frame_id.encode() + b'\x00'
+    parts = [_CDR_LE, struct.pack('<iII', *stamp_parts(first_sample, fs), len(fid)), fid]
+    off = 12 + len(fid)
+    pad = -off % 8
+    parts.append(bytes(pad) + _QDII.pack(int(first_sample), float(fs), arr.shape[1],
+                                         len(channel_names)))
+    off += pad + 24
     for name in channel_names:
-        w.string(name)
-    w.doubles(arr)
-    return bytes(w.buf)
+        data = name.encode() + b'\x00'
+        pad = -off % 4
+        parts.append(bytes(pad) + _U32.pack(len(data)) + data)
+        off += pad + 4 + len(data)
+    pad = -off % 4
+    off += pad + 4
+    pad8 = -off % 8
+    parts.append(bytes(pad) + _U32.pack(arr.size) + bytes(pad8) + arr.tobytes())
+    return b''.join(parts)
 
 
 def secondary_path_to_cdr(taps: np.ndarray, valid_from: int, fs: float,
