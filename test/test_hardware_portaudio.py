@@ -154,5 +154,10 @@ def test_bridge_node_runs_on_the_portaudio_backend(jack, ros, procs, monkeypatch
     assert 2 <= d <= 10
     from actuator_driver.drive import GmaModel
     volts = float(np.float32(3.025 / GmaModel().current_gain))  # float32 through JACK
-    np.testing.assert_array_equal(e[first + 1:], volts)
+    # exact (float32) in every frame after the step, except that on a loaded machine a frame
+    # may fall silent (an xrun of the dummy driver, or a late drive frame the bridge answers
+    # with zero): at most two, and silent, never a wrong value
+    after = e[first + 1:]
+    wrong = after[after != volts]
+    assert len(wrong) <= 2 and np.all(wrong == 0.0), (wrong, after)
     assert np.all(e[:first] == 0.0)

@@ -159,7 +159,8 @@ class ControllerNode(AvcNode):
             self.core.update(frames['error'].data, np.array(e_ws[:, :k]), np.array(e_ws[:, k:]))
             self.counters['frames'] += 1
             self._next_control = k0 + self.n
-            self.monitor({'w_norm': self.core.w_norm}, self.counters['frames'])
+            if self.counters['frames'] % self.monitor_decimation == 0:  # (computed only then)
+                self.monitor({'w_norm': self.core.w_norm})
         if done:
             self._control_ready()
 

@@ -420,12 +420,21 @@ class _PathFields:
 
     @classmethod
     def from_cdr(cls, raw: bytes | bytearray | memoryview) -> _PathFields:
+        if isinstance(raw, bytes) and len(raw) >= 48 and raw[:2] == b'\x00\x01':
+            fast = _path_fields_le(raw)
+            if fast is not None:
+                return fast
         r = _CdrReader(raw, 'SecondaryPath')
         r.unpack('iI', 4)
         r.string()
         valid_from, rate = r.unpack('Qd', 8)
         sensors, actuators, taps = r.unpack('III', 4)
         return cls(valid_from, rate, sensors, actuators, taps, r.doubles())
+
+
+def clock_cdr(first_sample: int, fs: float) -> bytes:
+    """The CDR bytes of a rosgraph_msgs/Clock at sample ``first_sample`` (for publish(bytes))."""
+    return _CDR_LE + struct.pack('<iI', *stamp_parts(first_sample, fs))
 
 
 def frame_to_cdr(samples: np.ndarray, first_sample: int, fs: float,
@@ -470,3 +479,25 @@ def secondary_path_to_cdr(taps: np.ndarray, valid_from: int, fs: float,
     w.pack('QdIII', 8, int(valid_from), float(fs), *arr.shape)
     w.doubles(arr)
     return bytes(w.buf)
+
+
+_QDIIII = struct.Struct('<QdIIII')  # valid_from, sample_rate, sensors, actuators, taps, len(data)
+
+
+def _path_fields_le(raw: bytes) -> _PathFields | None:
+    """The usual case of _PathFields.from_cdr (little endian, in bounds), else None."""
+    try:
+        n = _U32.unpack_from(raw, 12)[0]
+        off = 16 + n
+        if n < 1 or off > len(raw):
+            return None
+        off += -(off - 4) % 8
+        valid_from, rate, sensors, actuators, taps, values = _QDIIII.unpack_from(raw, off)
+        off += 32
+        off += -(off - 4) % 8
+        if off + 8 * values > len(raw):
+            return None
+    except struct.error:
+        return None
+    data = np.frombuffer(raw, dtype='<f8', count=values, offset=off)
+    return _PathFields(valid_from, rate, sensors, actuators, taps, data)

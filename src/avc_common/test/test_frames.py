@@ -10,6 +10,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 
 from avc_common.frames import (
     FrameError,
+    clock_cdr,
     decode_frame,
     decode_secondary_path,
     encode_frame,
@@ -149,3 +150,9 @@ def test_decode_cdr_validates_like_messages() -> None:
     with pytest.raises(FrameError) as err:
         decode_frame(frame_to_cdr(np.ones((10, 2)), 0, 10_000.0), channels=3)
     assert err.value.reason == 'channels'
+
+
+def test_clock_cdr_is_a_clock_message() -> None:
+    from rosgraph_msgs.msg import Clock
+    msg = deserialize_message(clock_cdr(123_457, 10_000.0), Clock)
+    assert (msg.clock.sec, msg.clock.nanosec) == (12, 345_700_000)

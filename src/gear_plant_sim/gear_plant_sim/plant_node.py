@@ -40,10 +40,10 @@ from rosgraph_msgs.msg import Clock
 from avc_common.config import ConfigError, param
 from avc_common.frames import (
     FrameError,
+    clock_cdr,
     decode_frame,
     frame_to_cdr,
     secondary_path_to_cdr,
-    stamp,
 )
 from avc_common.node_base import AvcNode, run_node
 from avc_common.qos import CLOCK, ESTIMATE, LOCKSTEP, LOCKSTEP_PUB
@@ -290,7 +290,7 @@ class PlantNode(AvcNode):
             self._last_progress = (self.frame, self._t_start)
             self._stall_timer = self.create_timer(1.0, self._check_stall, clock=self._steady)
         self.monitor({'missed_frames': 0})
-        self.pub_clock.publish(Clock(clock=stamp(0, self.fs)))
+        self.pub_clock.publish(clock_cdr(0, self.fs))
         self._publish_reference()
         if self.cfg.mode == 'free':
             self._frame_timer = self.create_timer(self.n / self.fs, self._on_tick,
@@ -351,11 +351,14 @@ class PlantNode(AvcNode):
         self.pub_err.publish(frame_to_cdr(out.error, k0, self.fs, self._names['e'], fid))
         if out.extras:
             self._publish_states(out.extras, k0)
-        if out.disturbance is not None:
+        # (evaluation topics: not encoded while nobody listens; checked every frame, so a
+        # recorder or monitor that subscribes later gets them from then on)
+        if out.disturbance is not None and self.pub_dist.get_subscription_count():
             self.pub_dist.publish(frame_to_cdr(out.disturbance, k0, self.fs, (), fid))
         self.frame += 1
         self.counters['frames'] += 1
-        self.pub_clock.publish(Clock(clock=stamp(self.frame * self.n, self.fs)))
+        if self.pub_clock.get_subscription_count():
+            self.pub_clock.publish(clock_cdr(self.frame * self.n, self.fs))
         self._power.add(out.error, out.disturbance)
         if self.frame % self.monitor_decimation == 0:
             self.monitor({**self._power.pop(), 'missed_frames': self.counters['missed_frames']})

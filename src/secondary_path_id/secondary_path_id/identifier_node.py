@@ -111,9 +111,9 @@ class IdentifierNode(AvcNode):
             self.pub_estimate.publish(secondary_path_to_cdr(self.core.s_hat, nxt, self.fs))
             self._publish_probe(nxt)
             self.counters['frames'] += 1
-            gain = float(np.mean(self.core.gain))
-            self.monitor({'probe_gain': gain, 's_hat_norm': float(np.linalg.norm(self.core.s_hat))},
-                         self.counters['frames'])
+            if self.counters['frames'] % self.monitor_decimation == 0:  # (computed only then)
+                self.monitor({'probe_gain': float(np.mean(self.core.gain)),
+                              's_hat_norm': float(np.linalg.norm(self.core.s_hat))})
 
 
 def main(args: list[str] | None = None) -> None:
