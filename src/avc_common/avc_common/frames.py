@@ -357,10 +357,9 @@ class _FrameFields:
 
     @classmethod
     def from_cdr(cls, raw: bytes | bytearray | memoryview) -> _FrameFields:
-        if isinstance(raw, bytes) and len(raw) >= 48 and raw[:2] == b'\x00\x01':
-            fast = _frame_fields_le(raw)
-            if fast is not None:
-                return fast
+        fast = _frame_fields_le(raw)
+        if fast is not None:
+            return fast
         r = _CdrReader(raw, 'SignalFrame')
         r.unpack('iI', 4)  # header.stamp: first_sample / fs, redundant
         frame_id = r.string()
@@ -375,16 +374,35 @@ _U32 = struct.Struct('<I')
 _QDII = struct.Struct('<QdII')  # first_sample, sample_rate, channels, len(channel_names)
 
 
-def _frame_fields_le(raw: bytes) -> _FrameFields | None:
-    """The usual case of _FrameFields.from_cdr in a few precompiled unpacks (little endian,
-    in bounds); None sends anything unusual to the general reader (which names the fault)."""
+def _le_header(raw: Any) -> tuple[str, int] | None:
+    """(header.frame_id, offset of the next 8-aligned field) of a little-endian CDR message
+    that starts with a std_msgs/Header; None for anything else (the general reader then runs
+    and names the fault). The fast paths below read the usual case in a few precompiled
+    unpacks."""
+    if not (isinstance(raw, bytes) and len(raw) >= 48 and raw[:2] == b'\x00\x01'):
+        return None
+    n = _U32.unpack_from(raw, 12)[0]  # frame_id length (after the 8-byte stamp)
+    off = 16 + n
+    if n < 1 or off > len(raw):
+        return None
+    return raw[16:off - 1].decode(errors='replace'), off + -(off - 4) % 8
+
+
+def _le_doubles(raw: bytes, off: int, values: int) -> np.ndarray | None:
+    """The float64 sequence of ``values`` elements at the next 8-aligned offset, or None."""
+    off += -(off - 4) % 8
+    if off + 8 * values > len(raw):
+        return None
+    return np.frombuffer(raw, dtype='<f8', count=values, offset=off)
+
+
+def _frame_fields_le(raw: Any) -> _FrameFields | None:
+    """_FrameFields.from_cdr, usual case (see _le_header)."""
     try:
-        n = _U32.unpack_from(raw, 12)[0]  # frame_id length (after the 8-byte stamp)
-        off = 16 + n
-        if n < 1 or off > len(raw):
+        head = _le_header(raw)
+        if head is None:
             return None
-        frame_id = raw[16:off - 1].decode(errors='replace')
-        off += -(off - 4) % 8
+        frame_id, off = head
         first_sample, rate, channels, count = _QDII.unpack_from(raw, off)
         off += 24
         names = []
@@ -396,14 +414,11 @@ def _frame_fields_le(raw: bytes) -> _FrameFields | None:
             names.append(raw[off + 4:off + 3 + m].decode(errors='replace'))
             off += 4 + m
         off += -(off - 4) % 4
-        values = _U32.unpack_from(raw, off)[0]
-        off += 4
-        off += -(off - 4) % 8
-        if off + 8 * values > len(raw):
-            return None
+        data = _le_doubles(raw, off + 4, _U32.unpack_from(raw, off)[0])
     except struct.error:
         return None
-    data = np.frombuffer(raw, dtype='<f8', count=values, offset=off)
+    if data is None:
+        return None
     return _FrameFields(_Header(frame_id), first_sample, rate, channels, tuple(names), data)
 
 
@@ -420,10 +435,9 @@ class _PathFields:
 
     @classmethod
     def from_cdr(cls, raw: bytes | bytearray | memoryview) -> _PathFields:
-        if isinstance(raw, bytes) and len(raw) >= 48 and raw[:2] == b'\x00\x01':
-            fast = _path_fields_le(raw)
-            if fast is not None:
-                return fast
+        fast = _path_fields_le(raw)
+        if fast is not None:
+            return fast
         r = _CdrReader(raw, 'SecondaryPath')
         r.unpack('iI', 4)
         r.string()
@@ -484,20 +498,17 @@ def secondary_path_to_cdr(taps: np.ndarray, valid_from: int, fs: float,
 _QDIIII = struct.Struct('<QdIIII')  # valid_from, sample_rate, sensors, actuators, taps, len(data)
 
 
-def _path_fields_le(raw: bytes) -> _PathFields | None:
-    """The usual case of _PathFields.from_cdr (little endian, in bounds), else None."""
+def _path_fields_le(raw: Any) -> _PathFields | None:
+    """_PathFields.from_cdr, usual case (see _le_header)."""
     try:
-        n = _U32.unpack_from(raw, 12)[0]
-        off = 16 + n
-        if n < 1 or off > len(raw):
+        head = _le_header(raw)
+        if head is None:
             return None
-        off += -(off - 4) % 8
+        off = head[1]
         valid_from, rate, sensors, actuators, taps, values = _QDIIII.unpack_from(raw, off)
-        off += 32
-        off += -(off - 4) % 8
-        if off + 8 * values > len(raw):
-            return None
+        data = _le_doubles(raw, off + 32, values)
     except struct.error:
         return None
-    data = np.frombuffer(raw, dtype='<f8', count=values, offset=off)
+    if data is None:
+        return None
     return _PathFields(valid_from, rate, sensors, actuators, taps, data)
