@@ -45,7 +45,7 @@ from actuator_driver.bridge import ChannelIo, ChannelMap, parse_list
 from actuator_driver.drive import GmaConfig, GmaModel
 from avc_common.config import ConfigError, param
 from avc_common.frames import encode_frame, stamp
-from avc_common.node_base import AvcNode, run_node
+from avc_common.node_base import AvcNode, plant_side_peers, run_node
 from avc_common.qos import CLOCK, LOCKSTEP, LOCKSTEP_PUB
 from avc_interfaces.msg import SignalFrame
 
@@ -191,16 +191,9 @@ class BridgeNode(AvcNode):
         self.round_trips: list[float] = []
         self.frame = 0
         self._t_start = self._t_free = 0.0
-        self.wait_for_peers({
-            'plant/reference subscribers': (self.pub_ref.get_subscription_count,
-                                            cfg.reference_subscribers),
-            'plant/error subscribers': (self.pub_err.get_subscription_count,
-                                        cfg.error_subscribers),
-            'actuator/drive publishers': (self.sub_drive.get_publisher_count,
-                                          cfg.drive_publishers),
-            'plant/disturbance subscribers': (self.pub_dist.get_subscription_count,
-                                              cfg.disturbance_subscribers)},
-            cfg.match_timeout_s, self._start_after_delay)
+        self.wait_for_peers(plant_side_peers(self.pub_ref, self.pub_err, self.pub_dist,
+                                             self.sub_drive, cfg),
+                            cfg.match_timeout_s, self._start_after_delay)
         self.create_timer(0.02, self._check_thread, clock=self._steady)
         self.get_logger().info(
             f'{cfg.backend} backend, N = {self.n}, fs = {self.fs} Hz, I/J/K = {i}/{j}/{k}, '

@@ -238,6 +238,21 @@ class AvcNode(Node):
             self.finished.set_result(code)
 
 
+def plant_side_peers(pub_ref: Any, pub_err: Any, pub_dist: Any, sub_drive: Any,
+                     cfg: Any) -> dict[str, tuple[Callable[[], int], int]]:
+    """The matches a plant-side node (the plant node, the hardware bridge) waits for before
+    its first frame (:meth:`AvcNode.wait_for_peers`): its reference, error and disturbance
+    subscribers and the actuator/drive publishers, counts from ``cfg`` (``*_subscribers``,
+    ``drive_publishers``)."""
+    return {
+        'plant/reference subscribers': (pub_ref.get_subscription_count,
+                                        cfg.reference_subscribers),
+        'plant/error subscribers': (pub_err.get_subscription_count, cfg.error_subscribers),
+        'actuator/drive publishers': (sub_drive.get_publisher_count, cfg.drive_publishers),
+        'plant/disturbance subscribers': (pub_dist.get_subscription_count,
+                                          cfg.disturbance_subscribers)}
+
+
 #: Period of the fallback take of queued messages [s of wall time] (drain_subscriptions).
 DRAIN_PERIOD_S = 0.05
 

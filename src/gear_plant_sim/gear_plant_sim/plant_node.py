@@ -45,7 +45,7 @@ from avc_common.frames import (
     frame_to_cdr,
     secondary_path_to_cdr,
 )
-from avc_common.node_base import AvcNode, run_node
+from avc_common.node_base import AvcNode, plant_side_peers, run_node
 from avc_common.qos import CLOCK, ESTIMATE, LOCKSTEP, LOCKSTEP_PUB
 from avc_interfaces.msg import SecondaryPath, SignalFrame
 from gear_plant_sim.factory import PLANTS, make_plant
@@ -221,16 +221,9 @@ class PlantNode(AvcNode):
         # frame round trip: reference[k] published -> drive[k] received [s], per frame
         self._t_ref: dict[int, float] = {}
         self.round_trips: list[float] = []
-        self.wait_for_peers({
-            'plant/reference subscribers': (self.pub_ref.get_subscription_count,
-                                            cfg.reference_subscribers),
-            'plant/error subscribers': (self.pub_err.get_subscription_count,
-                                        cfg.error_subscribers),
-            'actuator/drive publishers': (self.sub_drive.get_publisher_count,
-                                          cfg.drive_publishers),
-            'plant/disturbance subscribers': (self.pub_dist.get_subscription_count,
-                                              cfg.disturbance_subscribers)},
-            cfg.match_timeout_s, self._start_after_delay)
+        self.wait_for_peers(plant_side_peers(self.pub_ref, self.pub_err, self.pub_dist,
+                                             self.sub_drive, cfg),
+                            cfg.match_timeout_s, self._start_after_delay)
         self.get_logger().info(
             f'{cfg.plant} plant, {cfg.mode}, N = {self.n}, fs = {self.fs} Hz, I/J/K = '
             f'{self.plant.num_references}/{self.plant.num_actuators}/{self.plant.num_errors}, '
