@@ -192,6 +192,7 @@ class Ros:
 
         :raises AssertionError: after ``timeout`` seconds, naming ``what``.
         """
+        from avc_common.node_base import drain_subscriptions
         for node in self.nodes:
             if node not in self.executor.get_nodes():
                 self.executor.add_node(node)
@@ -200,6 +201,9 @@ class Ros:
             if time.monotonic() - t0 > timeout:
                 raise AssertionError(f'timed out after {timeout} s waiting for {what or done}')
             self.executor.spin_once(timeout_sec=0.05)
+            # the messages whose new-message event the EventsExecutor lost under load
+            for node in self.nodes:
+                drain_subscriptions(node.subscriptions)
         return time.monotonic() - t0
 
     def close(self) -> None:
