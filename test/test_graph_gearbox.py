@@ -2,7 +2,9 @@
 
 * bit-identity: ``run_graph(gearbox_run_config(...))`` gives the in-process pipeline's signals
   bit for bit (tacho reference with inverse-S gains, sensor noise, the disturbance twin, the
-  1 s pre-identification, N = 150, L_s = 128, and a speed step applied by the plant node);
+  1 s pre-identification, N = 150, L_s = 128, a speed step applied by the plant node, and an
+  actuator gain change inside a frame applied by the plant core, which the controller's
+  loop-gain tracking follows);
 * acceptance (issue 4) through the graph: 500 rpm, 5 N m, sensor noise 0.002 m/s^2, 'modified'
   (online S-hat): within 2 s of control >= 30 dB at 2 f_m and >= 20 dB at f_m and 3 f_m at both
   error sensors (s3, s4), no divergence; after a step to 1000 rpm, the same again within 2 s
@@ -69,8 +71,10 @@ def _attenuation(e: np.ndarray, d: np.ndarray, rpm: float, end: int) -> np.ndarr
 
 @pytest.mark.timeout(240)
 def test_gearbox_graph_equals_pipeline(ros_env, tmp_path) -> None:
-    # 1 s pre-identification + 0.5 s control = 100 frames of 150; speed step inside control
-    run = gearbox_run_config(duration_s=0.5, speed_steps=((0.2, 1000.0),))
+    # 1 s pre-identification + 0.5 s control = 100 frames of 150; speed step inside control,
+    # then the actuators' gain x 3 at sample 13000 (inside frame 86)
+    run = gearbox_run_config(duration_s=0.5, speed_steps=((0.2, 1000.0),), change_at_s=0.3,
+                             change='gain3')
     graph = run_graph(run, domain_id=int(ros_env['ROS_DOMAIN_ID']), log_dir=tmp_path / 'logs',
                       timeout=200)
     ref = pipeline.run(run, progress=False)
@@ -82,6 +86,7 @@ def test_gearbox_graph_equals_pipeline(ros_env, tmp_path) -> None:
     np.testing.assert_array_equal(graph.s_true, ref.s_true)
     log = (tmp_path / 'logs' / 'plant.log').read_text()
     assert 'speed step to 1000.0 rpm at sample 12000' in log
+    assert 'actuator gain step at sample 13000' in log
     print(f'\ngearbox graph == pipeline (N = {run.frame}, speed step): {sorted(same)}; graph '
           f'steady RTF {graph.real_time_factor}, round trip p50/p99 {graph.round_trip_ms} ms')
 
@@ -118,6 +123,10 @@ def test_gearbox_graph_parameters() -> None:
     assert opts['seed'] == run.seeds()[0]
     # times from sample 0 of the run (1 s pre-identification first), in the pipeline's order
     assert plant['speed_steps'] == speed_steps_text(run) == '[[2.0, 1000.0], [1.5, 700.0]]'
+    assert 'actuator_gain_steps' not in opts
+    gain = node_parameters(gearbox_run_config(duration_s=2.0, change_at_s=1.0, change='gain3'))
+    assert gain['plant']['plant_options']['actuator_gain_steps'] == [[20000, 3.0]]
+    assert gain['controller']['gain_track'] is True
     ctl, ident = run.controller_config(), run.identifier_config()
     assert params['controller']['taps_w'] == ctl.taps_w == 1
     assert params['controller']['gate'] is False and params['controller']['watchdog_factor'] == 0

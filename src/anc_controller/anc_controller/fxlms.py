@@ -18,10 +18,13 @@ q_control=False, gate=False)::
                          Q^T = (R + delta I)^-1 c,  lam = 1 - 1/q_memory
 
 with eps = e_w (modified, Eq. 17) or e (standard FxLMS, Eriksson), and e_w, e_s formed by the
-identifier (secondary_path_id): e_w = e - S_hat * v', e_s = e_w - q. W descends e_w^2; Q learns
-the part of e_w that the reference predicts (with q_control: the primary path d = P*x alone),
-so that e_s is free of it. The gate holds W until P(e_s) < gate_ratio P(e - e_w); the watchdog
-resets W and closes the gate when P(e_w) > watchdog_factor x its level at the opening.
+identifier (secondary_path_id): e_w = e - S_hat * v', e_s = e_w - q. With ``gain_track`` the step
+is mu_w / rho and W is rescaled when rho changes: rho is the loop gain of the secondary path
+relative to S_hat, tracked from the control's own transients (:class:`LoopGainTracker`).
+W descends e_w^2; Q learns the part of e_w that the reference predicts (with q_control: the
+primary path d = P*x alone), so that e_s is free of it. The gate holds W until
+P(e_s) < gate_ratio P(e - e_w); the watchdog resets W and closes the gate when
+P(e_w) > watchdog_factor x its level at the opening.
 
 Block form: within a frame of N samples the filters are frozen and each update is the sum of the
 N per-sample terms (block LMS). With N = 1 this is exactly the per-sample algorithm.
@@ -36,6 +39,7 @@ form keeps only the upper triangle of the LS matrix R up to date.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -92,6 +96,112 @@ class ControllerConfig:
                                    'opened (W = 0); 0: off. Only with the gate', lo=0.0, hi=1e6)
     adapt_after: int = param(0, 'samples before W adapts (offline pre-identification time)', lo=0,
                              hi=10**9, read_only=True)
+    gain_track: bool = param(False, 'track a common gain rho of the secondary path relative to '
+                             'S_hat (actuator gain drift, reversed leads) by least squares of e_w '
+                             'on [reference, S_hat * y] over the control transients; when the '
+                             'estimate exceeds band x rho or changes sign, with significance, W '
+                             'is rescaled by rho_old / rho_new and the W step becomes mu_w / '
+                             'rho. Needs q_control (method modified)', read_only=True)
+    gain_track_memory: float = param(1000.0, 'memory 1 / (1 - lambda) of the loop-gain least '
+                                     'squares [samples]', lo=1.0, hi=1e9, read_only=True)
+    gain_track_info: float = param(10.0, 'information needed before the loop-gain estimate is '
+                                   'used: 1 / variance of the estimate (the energy of S_hat * y '
+                                   'outside the span of the reference, over the residual '
+                                   'variance)', lo=0.0, hi=1e12, read_only=True)
+    gain_track_t: float = param(5.0, 'significance needed: |rho_est - rho| / std(rho_est)',
+                                lo=0.0, hi=1e6, read_only=True)
+    gain_track_band: float = param(2.0, 'the estimate acts only above band x rho (or reversed): '
+                                   'smaller mismatches of S_hat are left to the FxLMS gain '
+                                   'margin (and to the identifier), falls to the loop', lo=1.0,
+                                   hi=1e6, read_only=True)
+
+
+class LoopGainTracker:
+    """Least-squares estimate of a common gain rho of the secondary path relative to S_hat.
+
+    Why: the gearbox configuration identifies S_hat offline and then in effect freezes it (the
+    Eq. 19 probe cannot rise there, docs/ALGORITHM.md), and its W step leaves a gain margin of
+    only ~1.2 on the strongest direction; after the actuators' force constant triples, the loop
+    gain triples and W diverges within ~10 frames, long before any probe could re-identify
+    S_hat. The control's own transient is the excitation: model, per sensor k and sample n,
+
+        e_w,k(n) = sum_c p_kc r_c(n) + rho z_k(n) + residual,    z = S_hat * y,
+
+    with r the reference window (the Q regressor), p the primary path (nuisance) and z the
+    modelled control response (the y line of q). e_w, not e: the probe is not a regressor, as
+    its response measures S_hat's broadband mismatch (an incomplete pre-identification) rather
+    than the loop gain at the reference frequencies; what S_hat leaves of it is noise here.
+    While W is constant z lies in the span of r (rho is not identifiable, and the small W
+    fluctuations the loop itself causes bias the estimate), so the estimate is used only once
+    it carries enough information: exponentially weighted sums (memory ``memory`` samples) give
+    rho_est = (z.e - a^T G^-1 b) / (z.z - a^T G^-1 a) (p eliminated; G = r.r, a = r.z, b = r.e),
+    information I = (z.z - a^T G^-1 a) / s^2 (s^2 the residual variance), and :meth:`update`
+    reports rho_est when I >= ``info``, |rho_est - rho| sqrt(I) >= ``t_min`` and either
+    rho_est / rho > band (the loop gain grew: W would diverge) or rho_est / rho < -1/band
+    (reversed, by a comparable magnitude: not the near-zero estimates of a clipped drive).
+    A tripled gain or a reversal makes the loop diverge, which is informative: detected within
+    one or two frames (I ~ 20 - 100). A fall of the gain is not acted on: the loop stays stable
+    (only slower) and gives little information (its transient is slow), and raising the step on
+    a wrong estimate would make it diverge. The significance test takes the residual for noise:
+    on a noise-free plant any shape mismatch of S_hat is "significant" (the FIR benchmark, whose
+    configuration re-identifies S_hat with its probe instead and leaves this off).
+    """
+
+    def __init__(self, dim: int, sensors: int, memory: float, reg: float, info: float,
+                 t_min: float, band: float) -> None:
+        self.dim, self.sensors = dim, sensors
+        self.memory, self.reg = float(memory), float(reg)
+        self.info, self.t_min, self.band = float(info), float(t_min), float(band)
+        self.rho = 1.0  # the loop gain in force (relative to S_hat)
+        #: the last estimate: (rho_est, t, information) (None before the first)
+        self.last: tuple[float, float, float] | None = None
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the statistics (after a watchdog reset: the transient is not the plant's)."""
+        self._g = np.zeros((self.dim, self.dim))
+        self._ab = np.zeros((self.dim, 2 * self.sensors))  # [a | b]
+        self._zz = self._ze = self._ee = self._m = 0.0
+
+    def update(self, r: np.ndarray, z: np.ndarray, e: np.ndarray) -> float | None:
+        """Add one frame: r (N, dim) reference window, z (N, K) modelled control response,
+        e (N, K) error e_w. Return the new loop gain when the estimate acts, else None."""
+        lam = (1.0 - 1.0 / self.memory) ** len(r)
+        with np.errstate(all='ignore'):  # a diverged run overflows: no estimate then
+            self._g *= lam
+            self._g += r.T @ r
+            self._ab *= lam
+            self._ab += r.T @ np.hstack((z, e))
+            self._zz = lam * self._zz + float(np.vdot(z, z))
+            self._ze = lam * self._ze + float(np.vdot(z, e))
+            self._ee = lam * self._ee + float(np.vdot(e, e))
+        self._m = lam * self._m + e.size
+        g = self._g
+        if not (math.isfinite(self._ee) and math.isfinite(self._zz)
+                and np.all(np.isfinite(g)) and np.all(np.isfinite(self._ab))):
+            return None
+        delta = self.reg * float(np.trace(g)) / self.dim + 1e-300
+        try:
+            sol = np.linalg.solve(g + delta * np.eye(self.dim), self._ab)
+        except np.linalg.LinAlgError:
+            return None
+        k = self.sensors
+        a, b = self._ab[:, :k], self._ab[:, k:]
+        den = self._zz - float(np.vdot(a, sol[:, :k]))
+        num = self._ze - float(np.vdot(a, sol[:, k:]))
+        if not den > 0.0:
+            return None
+        rho = num / den
+        res = self._ee - float(np.vdot(b, sol[:, k:])) - rho * num  # residual energy
+        s2 = max(res, 0.0) / max(self._m - self.dim * k - 1.0, 1.0)
+        info = den / s2 if s2 > 0.0 else math.inf
+        t = (rho - self.rho) * math.sqrt(info)
+        self.last = (rho, t, info)
+        ratio = rho / self.rho
+        if info >= self.info and abs(t) >= self.t_min and (
+                ratio > self.band or ratio < -1.0 / self.band):
+            return rho
+        return None
 
 
 @dataclass(frozen=True)
@@ -175,6 +285,19 @@ class AdaptiveController:
         self._pending_n = 0  # frame length passed to control() and not yet to update()
         if self.fast:
             kernels.warm_up()
+        # Loop-gain tracking (LoopGainTracker): rho, the W step mu_w / rho, the events.
+        self.loop_gain = 1.0
+        self.gain_events: list[tuple[int, float]] = []  # (sample, rho) at each rescale
+        self._tracker: LoopGainTracker | None = None
+        self._s_y = np.zeros((0, self.k))  # S_hat * y of the frame (for the tracker)
+        if config.gain_track:
+            if not (self.use_q and config.q_control) or config.decentralized:
+                raise ValueError('gain_track needs the modified method with q_control (its y '
+                                 'line gives S_hat * y) and one common loop (not decentralized)')
+            self._tracker = LoopGainTracker(self.i * config.taps_q, self.k,
+                                            config.gain_track_memory, config.q_reg,
+                                            config.gain_track_info, config.gain_track_t,
+                                            config.gain_track_band)
         # Identification gate and divergence watchdog (avc_common.supervisor).
         self.gated = bool(config.gate and config.method != 'fxlms')
         self.supervisor = IdentificationSupervisor(config.gate_ratio, config.gate_tau,
@@ -203,7 +326,12 @@ class AdaptiveController:
             if s_hat is None:
                 raise ValueError('control() needs s_hat: no fixed_s_hat was given')
         if self.fast:
-            return self._control_fast(kernels.as_input(x), kernels.as_input(s_hat))
+            s_hat = kernels.as_input(s_hat)
+            out = self._control_fast(kernels.as_input(x), s_hat)
+            if self._tracker is not None:
+                # S_hat * y now: the caller may update its S_hat before update() (in place)
+                self._s_y = kernels.fir_lines(s_hat, self._ye, len(x)).T
+            return out
         cfg = self.config
         n = len(x)
         win = self._x_line.push(x)  # (N, I, L_x), win[n, i, l] = x_i(n - l)
@@ -214,7 +342,10 @@ class AdaptiveController:
             if cfg.q_control:
                 # + S_hat * y: the modelled control contribution, so that Q only has to learn
                 # the primary path (d = P * x), which does not move when W adapts.
-                q = q + fir_apply(self._y_line.push(y), s_hat)
+                s_y = fir_apply(self._y_line.push(y), s_hat)
+                q = q + s_y
+                if self._tracker is not None:
+                    self._s_y = s_y
         else:
             q = np.zeros((n, self.k))
         # xf[n, (k, j), i] = sum_l S_hat[k, j, l] x_i(n - l)
@@ -252,7 +383,7 @@ class AdaptiveController:
             grad = grad.reshape(self.j, -1)
             if rows is not None and not rows.all():
                 grad *= rows[:, None]  # decentralised: only the loops whose gate is open
-            mu = cfg.mu_w
+            mu = self._mu_w()
             if cfg.normalized:
                 mu = mu / (cfg.norm_eps + float(np.vdot(xf2, xf2)) / m)
             if cfg.leak_w:
@@ -284,7 +415,35 @@ class AdaptiveController:
                 if cfg.leak_q:
                     self._q2 *= (1.0 - cfg.mu_q * cfg.leak_q) ** n
                 self._q2 += mu * grad_q
+        if self._tracker is not None:
+            r = self._taps(self._x_win, cfg.taps_q).reshape(n, -1)
+            self._track_gain(start, r, self._s_y, e_w)
         self._x_win = None
+
+    def _mu_w(self) -> float:
+        """The W step: mu_w, divided by the tracked loop gain (``gain_track``)."""
+        mu = self.config.mu_w
+        return mu / self.loop_gain if self.loop_gain != 1.0 else mu
+
+    def _track_gain(self, start: int, r: np.ndarray, s_y: np.ndarray, e_w: np.ndarray) -> None:
+        """Feed the frame to the loop-gain tracker (after the W and Q updates: its rescale acts
+        from the next frame on, in both forms). Only frames wholly in the control phase, from
+        L_s samples after its start (the response to the pre-identification's probe has passed
+        then), while W adapts; a watchdog reset forgets the statistics."""
+        sup = self.supervisor
+        if self.gated and sup.any_fired:
+            self._tracker.reset()
+            return
+        if start < self.config.adapt_after + self.taps_s or (self.gated and not sup.any_open):
+            return
+        rho = self._tracker.update(r, s_y, e_w)
+        if rho is None:
+            return
+        rho = math.copysign(min(max(abs(rho), 1e-3), 1e3), rho)  # a dead actuator: bounded
+        # W was designed for the old gain: y / rho_new * rho_old gives the same S * y again
+        self.w *= self.loop_gain / rho
+        self.loop_gain = self._tracker.rho = rho
+        self.gain_events.append((self.samples, rho))
 
     def _control_fast(self, x: np.ndarray, s_hat: np.ndarray) -> ControlOutput:
         """control() by the kernels (same arithmetic as the numpy form)."""
@@ -326,11 +485,17 @@ class AdaptiveController:
             e, e_w, e_s, self.gated, sup._state, sup._flags,
             (1.0 - 1.0 / sup.tau) ** n if self.gated else 1.0, sup.ratio,
             sup.watchdog_factor, self._decentralized, self.w, self._fe,
-            start + n > cfg.adapt_after, first, self._modified, cfg.mu_w, cfg.normalized,
+            start + n > cfg.adapt_after, first, self._modified, self._mu_w(), cfg.normalized,
             cfg.norm_eps, leak_w, self._q_kind, self.q, self._q_r, self._q_c, self._xe,
             (1.0 - 1.0 / cfg.q_memory) ** n, cfg.q_reg, cfg.mu_q, cfg.normalize_q, leak_q)
         if self.gated:
             sup.record(n, fires, starts)
+        if self._tracker is not None:
+            xe, taps_q = self._xe, cfg.taps_q  # r[t, i L_q + l] = x_i(t - l) = xe[i, hx + t - l]
+            hx = xe.shape[1] - n
+            win = np.lib.stride_tricks.sliding_window_view(xe, taps_q, axis=1)
+            r = win[:, hx - taps_q + 1:hx - taps_q + 1 + n, ::-1].transpose(1, 0, 2)
+            self._track_gain(start, r.reshape(n, -1), self._s_y, e_w)
         self._pending_n = 0
 
     def _update_q_ls(self, x2: np.ndarray, e_s: np.ndarray) -> None:

@@ -16,7 +16,8 @@ Mapping (DESIGN.md §4):
   other FirBenchmarkConfig field that differs from its default, and the plant seed (a uint64,
   wider than a ROS integer parameter) in ``plant_options``; ``duration_s`` covers
   pre-identification + control (gearbox: the pipeline's plant options with the disturbance
-  twin, and the seed); ``speed_steps`` (times from the start of control) become the plant's
+  twin, the actuator gain change of ``change``/``change_at_s`` as ``actuator_gain_steps``,
+  and the seed); ``speed_steps`` (times from the start of control) become the plant's
   ``speed_steps`` parameter, in simulated time from sample 0 (pre-identification included) and
   on the same sample as the pipeline's;
 * controller: every ControllerConfig field (``adapt_after`` = the pre-identification samples),
@@ -103,9 +104,9 @@ def check_run(run: RunConfig) -> None:
 
 def plant_options(run: RunConfig) -> dict[str, Any]:
     """The plant's ``plant_options`` mapping: non-default FirBenchmarkConfig fields + seed
-    (gearbox: the pipeline's options, with the disturbance twin, + seed)."""
+    (gearbox: the pipeline's options, with the disturbance twin and the gain change, + seed)."""
     if run.plant == 'gearbox':
-        return _plain({'track_disturbance': True, **run.plant_options, 'seed': run.seeds()[0]})
+        return _plain({**run.gearbox_plant_options(), 'seed': run.seeds()[0]})
     cfg, default = run.plant_config(), FirBenchmarkConfig()
     opts: dict[str, Any] = {}
     for f in dataclasses.fields(cfg):

@@ -305,10 +305,13 @@ def _result(run: RunConfig, tap: Any, handle: Any, domain: int, wall: float) -> 
 
 def _final_secondary_path(run: RunConfig, plant: Any, total: int) -> np.ndarray | None:
     """The true secondary path at the end of the run (as the pipeline's RunResult.s_true):
-    after a path change, the changed one (the FIR plant is stepped with zero drive)."""
+    after a path change, the changed one (the FIR plant is stepped with zero drive; the
+    gearbox's actuator gain schedule is read at the sample after the run)."""
     if run.change_at_s is not None and run.plant == 'fir-benchmark':
         plant.reference(total)
         plant.step(np.zeros((total, plant.num_actuators)))
+    if hasattr(plant, 'actuator_gain_at'):
+        return plant.secondary_path(run.taps, at_sample=total)
     return plant.secondary_path(run.taps)
 
 

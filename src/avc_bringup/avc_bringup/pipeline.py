@@ -41,12 +41,18 @@ PLANTS = ('fir-benchmark', 'gearbox')
 PLAIN_MU_Q = 0.5
 
 #: Secondary-path changes of the tracking scenarios (applied to every path at ``change_at_s``).
+#: FIR benchmark: the FIR taps S(z) are replaced by these (every change).
 PATH_CHANGES: dict[str, Callable[[np.ndarray], np.ndarray]] = {
     'sign-flip': lambda s: -s,
     'delay6': lambda s: np.concatenate((np.zeros(s.shape[:-1] + (6,)), s), axis=-1),
     'gain0.3': lambda s: 0.3 * s,
     'gain3': lambda s: 3.0 * s,
 }
+#: Gearbox: the changes that are a change of the actuators' force constant, as the factor on
+#: both GMAs' force (GearboxPlant ``actuator_gain_steps``). A sign flip is the coil leads
+#: swapped (the force of a biased magnetostrictive actuator reverses with its AC current);
+#: 'delay6' has no physical counterpart in the gearbox model and is refused.
+GEARBOX_GAIN_CHANGES: dict[str, float] = {'sign-flip': -1.0, 'gain0.3': 0.3, 'gain3': 3.0}
 
 
 @dataclass
@@ -97,6 +103,17 @@ class RunConfig:
         if self.change not in PATH_CHANGES:
             raise ValueError(f'change must be one of {", ".join(PATH_CHANGES)}, '
                              f'got {self.change!r}')
+        if self.change_at_s is not None:
+            if not self.change_at_s >= 0:
+                raise ValueError(f'change_at_s must be >= 0 [s], got {self.change_at_s}')
+            if self.plant == 'gearbox' and self.change not in GEARBOX_GAIN_CHANGES:
+                raise ValueError(f'change {self.change!r} is not supported on the gearbox plant '
+                                 f'(an actuator gain change: one of '
+                                 f'{", ".join(GEARBOX_GAIN_CHANGES)}); the fir-benchmark plant '
+                                 f'supports {", ".join(PATH_CHANGES)}')
+            if self.plant == 'gearbox' and 'actuator_gain_steps' in self.plant_options:
+                raise ValueError('give the gearbox gain change either as change/change_at_s or '
+                                 'as plant_options actuator_gain_steps, not both')
 
     @property
     def preid_samples(self) -> int:
@@ -149,6 +166,23 @@ class RunConfig:
         return dataclasses.replace(cfg, **self.identifier_options) if self.identifier_options \
             else cfg
 
+    @property
+    def change_sample(self) -> int | None:
+        """Sample index (from sample 0 of the run, pre-identification included) of the path
+        change, or None."""
+        if self.change_at_s is None:
+            return None
+        return self.preid_samples + round(self.change_at_s * self.fs)
+
+    def gearbox_plant_options(self) -> dict[str, Any]:
+        """GearboxPlant options of a gearbox run: the disturbance twin (the metrics need d),
+        ``plant_options``, and the change as an actuator gain step (``change_at_s``)."""
+        options: dict[str, Any] = {'track_disturbance': True, **self.plant_options}
+        if self.change_at_s is not None:
+            options['actuator_gain_steps'] = (
+                (self.change_sample, GEARBOX_GAIN_CHANGES[self.change]),)
+        return options
+
     def plant_config(self) -> FirBenchmarkConfig:
         """The FIR benchmark plant's parameters for this run."""
         cfg = FirBenchmarkConfig(fs=self.fs, tone_hz=self.tone_hz, harmonics=self.harmonics,
@@ -156,7 +190,7 @@ class RunConfig:
                                  meas_noise_std=self.meas_noise_std, seed=self.seeds()[0],
                                  **self.plant_options)
         if self.change_at_s is not None:
-            cfg.change_at = self.preid_samples + round(self.change_at_s * self.fs)
+            cfg.change_at = self.change_sample
             cfg.secondary_after = PATH_CHANGES[self.change](np.asarray(cfg.secondary))
         return cfg
 
@@ -178,14 +212,14 @@ class Cores:
 
 def make_run_plant(run: RunConfig, *, reference: np.ndarray | None = None,
                    disturbance: np.ndarray | None = None) -> Plant:
-    """The run's plant: the FIR benchmark, or the gearbox (with its uncontrolled twin, so that
-    the disturbance d is known for the metrics; ``plant_options`` go to GearboxPlant)."""
+    """The run's plant: the FIR benchmark, or the gearbox (``run.gearbox_plant_options()``:
+    the uncontrolled twin, so that the disturbance d is known for the metrics, the
+    ``plant_options`` and the actuator gain change)."""
     if run.plant == 'fir-benchmark':
         return FirBenchmarkPlant(run.plant_config(), reference=reference, disturbance=disturbance)
     if reference is not None or disturbance is not None:
         raise ValueError('signals can be injected into the fir-benchmark plant only')
-    options = {'track_disturbance': True, **run.plant_options}
-    return make_plant('gearbox', fs=run.fs, seed=run.seeds()[0], **options)
+    return make_plant('gearbox', fs=run.fs, seed=run.seeds()[0], **run.gearbox_plant_options())
 
 
 def build_cores(run: RunConfig, *, reference: np.ndarray | None = None,
@@ -222,6 +256,9 @@ class RunResult:
     s_hat_snapshots: dict[float, np.ndarray]
     wall_time_s: float
     diverged: bool
+    #: Loop-gain rescales of the controller (``gain_track``): (sample from the start of control,
+    #: the new loop gain rho).
+    loop_gain_events: list[tuple[int, float]] = field(default_factory=list)
 
     def summary(self) -> dict[str, Any]:
         """The figures of merit (JSON-ready)."""
@@ -235,6 +272,7 @@ class RunResult:
             'delta_s_db': delta,
             'diverged': self.diverged,
             'final_w_norm': float(self.w_norm[-1]) if len(self.w_norm) else 0.0,
+            'loop_gain_events': [[int(k), float(g)] for k, g in self.loop_gain_events],
             'mu_max_eq20': mu_max_eq20(self),
             'samples': len(self.e),
             'wall_time_s': self.wall_time_s,
@@ -329,7 +367,8 @@ def run(config: RunConfig, *, snapshots_s: Sequence[float] = (), progress: bool 
     return RunResult(config=config, fs=config.fs, **ctl_part, w_norm=w_norm[first_frame:],
                      probe_gain=gain[first_frame:], s_hat=ident.s_hat.copy(),
                      s_true=cores.plant.secondary_path(config.taps), s_hat_snapshots=snapshots,
-                     wall_time_s=wall, diverged=is_diverged)
+                     wall_time_s=wall, diverged=is_diverged,
+                     loop_gain_events=[(k - n_pre, g) for k, g in ctl.gain_events])
 
 
 def _progress_bar(total: int) -> Callable[..., None]:
@@ -346,4 +385,5 @@ def _progress_bar(total: int) -> Callable[..., None]:
     return update
 
 
-__all__ = ['METHODS', 'S_EQ18', 'Cores', 'RunConfig', 'RunResult', 'build_cores', 'run']
+__all__ = ['GEARBOX_GAIN_CHANGES', 'METHODS', 'PATH_CHANGES', 'S_EQ18', 'Cores', 'RunConfig',
+           'RunResult', 'build_cores', 'run']

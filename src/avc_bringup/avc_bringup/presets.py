@@ -32,7 +32,12 @@ control section; bench/gearbox_control.py; test/test_gearbox_closed_loop.py):
   P(e_s) < 0.02 P(S_hat v') cannot be met while e_s carries the uncontrolled harmonics.
   normalize_probe off (see gearbox_run_config). Q: the controller defaults of 'modified'
   (LS Q with the control term S_hat * y); an NLMS Q ('modified-plain') diverges here, its rate
-  on the weak-amplitude harmonics being (a_h / a_1)^2 ~ 1e-2 of the strongest.
+  on the weak-amplitude harmonics being (a_h / a_1)^2 ~ 1e-2 of the strongest;
+* loop-gain tracking ('modified': controller gain_track): with S_hat frozen after the
+  pre-identification and a gain margin of only ~1.2 (per-frame gain 1.35, unstable above ~1.6),
+  a change of the actuators' force constant by x 3 or a reversal makes W diverge within ~10
+  frames; the controller estimates the common gain of the secondary path relative to S_hat
+  from the control's own transient and rescales W and its step (docs/ALGORITHM.md).
 
 ``GEARBOX_REFERENCE_METHOD`` ('fxlms-true-s': S_hat = the plant's linearised secondary path) is the
 reference result: ``gearbox_run_config(method=GEARBOX_REFERENCE_METHOD)``.
@@ -79,7 +84,10 @@ def gearbox_run_config(**overrides: Any) -> RunConfig:
     """
     method = overrides.get('method', 'modified')
     online = method != GEARBOX_REFERENCE_METHOD
-    controller = {'gate': False, 'watchdog_factor': 0.0}
+    # loop-gain tracking (docs/ALGORITHM.md; 'modified' only: it needs the control term of q):
+    # a change of the actuators' gain rescales W and the W step instead of letting the loop,
+    # with its gain margin of ~1.2, diverge.
+    controller = {'gate': False, 'watchdog_factor': 0.0, 'gain_track': method == 'modified'}
     # the identifier mirrors the controller's gate and watchdog: both off (module docstring).
     # S_hat step per unit of the nominal probe variance (normalize_probe off): normalising by the
     # actual probe power (g^2 sigma^2, g ~ 1e-4 here) multiplies the step by up to 1/probe_floor

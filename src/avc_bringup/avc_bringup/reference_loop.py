@@ -44,10 +44,19 @@ class LoopParams:
     track_factor: float = 0.01
     normalize_probe: bool = True
     probe_floor: float = 0.01
+    # Loop-gain tracking (anc_controller.fxlms.LoopGainTracker): least squares of e_w on the
+    # reference window and S_hat * y; W rescaled and the W step mu_w / rho when it acts.
+    gain_track: bool = False
+    gain_track_memory: float = 1000.0
+    gain_track_info: float = 10.0
+    gain_track_t: float = 5.0
+    gain_track_band: float = 2.0
 
 
 def run_loop(p: LoopParams, x: np.ndarray, d: np.ndarray, s_true: np.ndarray,
-             probe_unit: np.ndarray, s_fixed: np.ndarray | None = None) -> dict[str, np.ndarray]:
+             probe_unit: np.ndarray, s_fixed: np.ndarray | None = None,
+             s_after: np.ndarray | None = None,
+             change_at: int | None = None) -> dict[str, np.ndarray]:
     """Run the closed loop sample by sample.
 
     :param p: parameters.
@@ -56,13 +65,17 @@ def run_loop(p: LoopParams, x: np.ndarray, d: np.ndarray, s_true: np.ndarray,
     :param s_true: (K, J, Ls) true secondary path (the plant).
     :param probe_unit: (T, J) unit-variance probe source.
     :param s_fixed: (K, J, L) S_hat for 'fxlms'.
-    :return: e, e_w, y, v (T, .) and the final w, q, s_hat.
+    :param s_after: (K, J, Ls) true secondary path from sample ``change_at`` on (applied to the
+        whole input history, as the FIR benchmark plant does).
+    :return: e, e_w, y, v (T, .), the final w, q, s_hat, and gain_events [(sample + 1, rho)].
     """
     t_len, n_ref = x.shape
     n_err = d.shape[1]
     n_act = s_true.shape[1]
     lt = p.taps
-    ls_true = s_true.shape[2]
+    ls_true = s_true.shape[2] if s_after is None else max(s_true.shape[2], s_after.shape[2])
+    s_now = np.zeros((n_err, n_act, ls_true))
+    s_now[:, :, :s_true.shape[2]] = s_true
     sigma = np.sqrt(p.probe_variance)
     step_s = 0.0 if p.probe_variance == 0 else p.mu_s / (lt * p.probe_variance)
     w = np.zeros((n_act, n_ref, lt))
@@ -87,6 +100,12 @@ def run_loop(p: LoopParams, x: np.ndarray, d: np.ndarray, s_true: np.ndarray,
     p_v = p.probe_variance
     fired = False
     hold = 0  # samples without S_hat updates after a watchdog reset (the identifier's hold-off)
+    rho = 1.0  # loop gain (gain_track): G, [a | b], z.z, z.e, e.e, count, with forgetting
+    g_lam = 1.0 - 1.0 / p.gain_track_memory
+    t_g = np.zeros((nq, nq))
+    t_ab = np.zeros((nq, 2 * n_err))
+    t_zz = t_ze = t_ee = t_m = 0.0
+    gain_events = []
     out = {name: np.zeros((t_len, width)) for name, width in
            (('e', n_err), ('e_w', n_err), ('y', n_act), ('v', n_act))}
     for n in range(t_len):
@@ -108,9 +127,10 @@ def run_loop(p: LoopParams, x: np.ndarray, d: np.ndarray, s_true: np.ndarray,
         qx = qn.copy()  # Q * x alone (the LS target below adds it back to e_s)
         ybuf = np.roll(ybuf, 1, axis=1)
         ybuf[:, 0] = y
+        sy = np.array([sum(np.dot(s_hat[k, j], ybuf[j]) for j in range(n_act))
+                       for k in range(n_err)])  # S_hat * y, with the S_hat in force now
         if p.method == 'modified' and p.q_control:
-            qn = qn + np.array([sum(np.dot(s_hat[k, j], ybuf[j]) for j in range(n_act))
-                                for k in range(n_err)])
+            qn = qn + sy
         # Filtered reference with the S_hat in force now.
         xfbuf = np.roll(xfbuf, 1, axis=3)
         for k in range(n_err):
@@ -124,7 +144,10 @@ def run_loop(p: LoopParams, x: np.ndarray, d: np.ndarray, s_true: np.ndarray,
         u = np.clip(u, -p.force_limit, p.force_limit)
         ubuf = np.roll(ubuf, 1, axis=1)
         ubuf[:, 0] = u
-        e = d[n] + np.array([sum(np.dot(s_true[k, j], ubuf[j]) for j in range(n_act))
+        if change_at is not None and n == change_at:
+            s_now = np.zeros((n_err, n_act, ls_true))
+            s_now[:, :, :s_after.shape[2]] = s_after
+        e = d[n] + np.array([sum(np.dot(s_now[k, j], ubuf[j]) for j in range(n_act))
                              for k in range(n_err)])
         # Identification (Eqs. 15, 17).
         vbuf = np.roll(vbuf, 1, axis=1)
@@ -164,10 +187,11 @@ def run_loop(p: LoopParams, x: np.ndarray, d: np.ndarray, s_true: np.ndarray,
             hold = max(0, hold - 1)
         # Control updates (Eqs. 13, 16, 17).
         eps = e_w if p.method == 'modified' else e
+        mu_w = p.mu_w / rho if rho != 1.0 else p.mu_w
         if is_open:
             for j in range(n_act):
                 for i in range(n_ref):
-                    w[j, i] -= p.mu_w * sum(xfbuf[k, j, i] * eps[k] for k in range(n_err))
+                    w[j, i] -= mu_w * sum(xfbuf[k, j, i] * eps[k] for k in range(n_err))
         if p.method == 'modified' and p.q_method == 'ls' and gated and fired:
             rq[...] = 0.0  # the controller forgets the LS statistics of the transient
             cq[...] = 0.0
@@ -183,8 +207,40 @@ def run_loop(p: LoopParams, x: np.ndarray, d: np.ndarray, s_true: np.ndarray,
             for k in range(n_err):
                 for i in range(n_ref):
                     q[k, i] += mu_q * e_s[k] * xbuf[i]
+        # Loop-gain tracking: e_w = P x + rho S_hat * y + residual, by least squares with
+        # forgetting (p eliminated), from L_s samples on, while W adapts; reset by the watchdog.
+        if p.gain_track and gated and fired:
+            t_g[...] = 0.0
+            t_ab[...] = 0.0
+            t_zz = t_ze = t_ee = t_m = 0.0
+        elif p.gain_track and n >= lt and is_open:
+            xs = xbuf.reshape(-1)
+            t_g = g_lam * t_g + np.outer(xs, xs)
+            t_ab = g_lam * t_ab + np.outer(xs, np.concatenate((sy, e_w)))
+            t_zz = g_lam * t_zz + float(np.dot(sy, sy))
+            t_ze = g_lam * t_ze + float(np.dot(sy, e_w))
+            t_ee = g_lam * t_ee + float(np.dot(e_w, e_w))
+            t_m = g_lam * t_m + n_err
+            delta = p.q_reg * float(np.trace(t_g)) / nq + 1e-300
+            sol = np.linalg.solve(t_g + delta * np.eye(nq), t_ab)
+            a, b = t_ab[:, :n_err], t_ab[:, n_err:]
+            den = t_zz - float(np.sum(a * sol[:, :n_err]))
+            num = t_ze - float(np.sum(a * sol[:, n_err:]))
+            if den > 0.0:
+                rho_est = num / den
+                res = t_ee - float(np.sum(b * sol[:, n_err:])) - rho_est * num
+                s2 = max(res, 0.0) / max(t_m - nq * n_err - 1.0, 1.0)
+                info = den / s2 if s2 > 0.0 else np.inf
+                ratio = rho_est / rho
+                if (info >= p.gain_track_info
+                        and abs(rho_est - rho) * np.sqrt(info) >= p.gain_track_t
+                        and (ratio > p.gain_track_band or ratio < -1.0 / p.gain_track_band)):
+                    rho_est = np.copysign(min(max(abs(rho_est), 1e-3), 1e3), rho_est)
+                    w *= rho / rho_est  # the same S * y with the new gain
+                    rho = float(rho_est)
+                    gain_events.append((n + 1, rho))
         gain = min(float(np.mean(e_w * e_w)) / p.energy_ref ** 2, p.gain_max)
         for name, val in (('e', e), ('e_w', e_w), ('y', y), ('v', v)):
             out[name][n] = val
-    out.update(w=w, q=q, s_hat=s_hat)
+    out.update(w=w, q=q, s_hat=s_hat, gain_events=gain_events)
     return out

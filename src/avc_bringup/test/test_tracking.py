@@ -1,14 +1,24 @@
 """Tracking abrupt secondary-path changes (issue 7): the default modified FxLMS re-identifies
 and re-converges where the paper's plain algorithm fails (FIR benchmark, change at 1 s of 2 s).
-bench/fir_robustness_scan.py runs the same over 10 seeds and at N = 1."""
+bench/fir_robustness_scan.py runs the same over 10 seeds and at N = 1.
+
+On the gearbox (issue 7, acceptance item 2): the default configuration with the actuators'
+force constant x 0.3 or x 3 at 2 s of control does not diverge and is back above 20 / 30 / 20 dB
+at f_m / 2 f_m / 3 f_m within 2 s (the speed-step criterion of ``./avc demo``); without the
+loop-gain tracking the x 3 diverges. bench/gearbox_gain_step.py runs 10 seeds."""
 
 from __future__ import annotations
+
+import os
 
 import numpy as np
 import pytest
 
-from avc_bringup import metrics
-from avc_bringup.pipeline import RunConfig, run
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
+
+from avc_bringup import metrics, spectra
+from avc_bringup.pipeline import RunConfig, RunResult, run
+from avc_bringup.presets import gearbox_run_config
 
 
 def tail_attenuation(method: str, change: str, variance: float, seed: int = 0) -> float | None:
@@ -31,3 +41,55 @@ def test_default_method_reconverges_after_a_path_change(change, variance) -> Non
 def test_plain_algorithm_fails_where_the_default_tracks() -> None:
     att = tail_attenuation('modified-plain', 'sign-flip', 0.01)
     assert att is None or att > 0.0
+
+
+# ------------------------------------------------------------------------------ the gearbox
+GEARBOX_REQUIRED = np.array([20.0, 30.0, 20.0])  # dB at f_m, 2 f_m, 3 f_m (issue 4)
+CHANGE_AT_S = 2.0
+F_M = 28 * 500.0 / 60.0
+
+
+def gearbox_gain_step(change: str, seed: int, **overrides) -> RunResult:
+    """The default gearbox run (500 rpm, 'modified', 1 s pre-identification) with the gain
+    change at 2 s of 4.1 s of control (340 whole frames of 150, as the graph needs)."""
+    cfg = gearbox_run_config(seed=seed, duration_s=4.1, change_at_s=CHANGE_AT_S, change=change,
+                             **overrides)
+    return run(cfg, progress=False)
+
+
+def reconverge_s(res: RunResult) -> float | None:
+    """Trailing 0.5 s windows (hop 0.05 s) wholly after the change: time from the change to the
+    end of the first from which every line at both sensors stays at or above its requirement."""
+    a = round(CHANGE_AT_S * res.fs)
+    times, att = spectra.attenuation_vs_time(res.e[a:], res.d[a:], res.fs, F_M, (1, 2, 3),
+                                             window_s=0.5, hop_s=0.05)
+    return spectra.convergence_time(times, att, GEARBOX_REQUIRED)
+
+
+@pytest.mark.parametrize('seed', [0, 5])
+@pytest.mark.parametrize('change', ['gain0.3', 'gain3'])
+def test_gearbox_reconverges_after_an_actuator_gain_change(change: str, seed: int) -> None:
+    res = gearbox_gain_step(change, seed)
+    a = round(CHANGE_AT_S * res.fs)
+    before = spectra.attenuation_db(res.e[:a], res.d[:a], res.fs, F_M, (1, 2, 3), 0.5)
+    msg = f'{change}, seed {seed}: before {before.round(1).tolist()}'
+    assert np.all(before >= GEARBOX_REQUIRED[:, None]), msg
+    assert not res.diverged and np.all(np.isfinite(res.e)), msg
+    assert np.max(np.abs(res.u)) < 200.0, msg  # never at the force limit
+    assert np.std(res.e[-5000:]) < 1.1 * np.std(res.d[-5000:]), msg
+    t = reconverge_s(res)
+    after = spectra.attenuation_db(res.e, res.d, res.fs, F_M, (1, 2, 3), 0.5)
+    msg += f', after {after.round(1).tolist()}, re-converged after {t} s, loop gain ' \
+           f'{res.loop_gain_events}'
+    assert t is not None and t <= 2.0, msg
+    if change == 'gain3':  # tracked: one rescale within a few frames of the change
+        (k, rho), = res.loop_gain_events
+        assert 0 < k / res.fs - CHANGE_AT_S < 0.1 and 2.4 < rho < 4.5, msg
+    else:  # a fall of the loop gain is left to the (stable, slower) loop
+        assert res.loop_gain_events == [], msg
+
+
+@pytest.mark.filterwarnings('ignore::RuntimeWarning')  # ||W|| overflows: it does diverge
+def test_gearbox_gain3_diverges_without_the_loop_gain_tracking() -> None:
+    res = gearbox_gain_step('gain3', 0, controller_options={'gain_track': False})
+    assert res.diverged or np.max(np.abs(res.u)) >= 200.0

@@ -15,6 +15,11 @@ with status 0.
 with ``set_speed`` at the first frame boundary at or after its sample, before that frame's
 reference is made: the in-process pipeline's ``RunConfig.speed_steps`` schedule.
 
+An actuator gain change (gearbox: ``plant_options`` ``actuator_gain_steps``, from the RunConfig's
+``change``/``change_at_s`` by avc_bringup.graph_params) is applied by the core itself on its exact
+sample, whatever the frame partition; the node republishes ``plant/true_path`` (the path in force
+from that sample) before the reference of the frame after it.
+
 Free-running (``mode: free``): a wall-clock timer per frame (N / fs). At each tick the drive of
 the frame is taken if it arrived; otherwise the miss is counted (``/diagnostics``,
 ``monitor/missed_frames``) and the last drive is held or zero is applied (``miss_policy``).
@@ -195,6 +200,8 @@ class PlantNode(AvcNode):
         self._speed_at = self._speed_steps(cfg, self.fs)
         if self._speed_at and not hasattr(self.plant, 'set_speed'):
             raise ConfigError(f"parameter 'speed_steps': plant {cfg.plant!r} has no shaft speed")
+        # samples of the core's own actuator gain steps after sample 0 (for plant/true_path)
+        self._gain_at = [k for k, _ in getattr(self.plant, 'actuator_gain_steps', ()) if k > 0]
         self.frame = 0
         self._u_last = np.zeros((self.n, self.plant.num_actuators))
         self._power = PowerWindow()
@@ -328,6 +335,12 @@ class PlantNode(AvcNode):
             self.plant.set_speed(rpm)
             self.get_logger().info(f'speed step to {rpm} rpm at sample {k0}')
             self._publish_true_path(k0)
+        gain_step = None
+        while self._gain_at and self._gain_at[0] <= k0:  # applied by the core in frames < k
+            gain_step = self._gain_at.pop(0)
+            self.get_logger().info(f'actuator gain step at sample {gain_step}')
+        if gain_step is not None:
+            self._publish_true_path(gain_step)
         x = self.plant.reference(self.n)
         self.pub_ref.publish(frame_to_cdr(x, k0, self.fs, self._names['x'], self.cfg.frame_id))
         self._t_ref[k0] = time.perf_counter()

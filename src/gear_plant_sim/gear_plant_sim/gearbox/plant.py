@@ -7,6 +7,7 @@ samples at the *start* of each sample interval, so y[i] does not depend on u[i] 
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,6 +85,13 @@ class GearboxPlant:
     :param sample_products: step whole samples with one cached product of the R sub-step maps
         while no contact event occurs (same result up to rounding, ~2× faster); None = on when
         R > 1 and R n_tau ≤ 128.
+    :param actuator_gain_steps: changes of the actuators' force constant during the run:
+        (sample index, factor) pairs, factor one number for both GMAs or one per GMA. From that
+        sample on the blocked force of GMA j is factor_j · sat(u_j) (before the lag), i.e. the
+        GMA's current-to-force gain k_eq d33 N is scaled by factor_j (a drifting d33, a lost
+        prestress; −1: the coil leads swapped) while the commanded current and its limit stay.
+        Applied per sample, so the run does not depend on the frame partition; ``reset``
+        restarts the schedule (factor 1 before the first step).
 
     Extras of every frame (arrays of n rows): 'sensors' (4: s1..s4 as sampled, with noise),
     'accel' (4: unfiltered housing y accelerations), 'housing_disp' (4: housing y of S1R, S1B,
@@ -114,6 +122,7 @@ class GearboxPlant:
         track_disturbance: bool = False,
         psi0: float = 0.0,
         sample_products: bool | None = None,
+        actuator_gain_steps: Sequence[tuple[int, float | Sequence[float]]] = (),
     ) -> None:
         self.params = GearboxParams() if params is None else params
         if reference not in ('tacho', 'accel'):
@@ -160,6 +169,7 @@ class GearboxPlant:
         self._Cout_w[: self.bank.nz] = self._Cout
         self._delayed = DelayedReference(2, reference_delay)
         self._buffers: dict[int, np.ndarray] = {}
+        self._gain_steps = self._gain_schedule(actuator_gain_steps)
         self.reset(from_static)
 
     # ------------------------------------------------------------------ Plant protocol
@@ -202,11 +212,12 @@ class GearboxPlant:
         n = u.shape[0]
         u_max = self._u_max
         u_sat = np.minimum(np.maximum(u, -u_max), u_max)
+        force = self._apply_gain(u_sat)
         k0 = self._n * self.R - self._anchor_k
         # phase c = c_anchor + f_m h (k − k_anchor) at the n R + 1 sub-step boundaries
         c = self._anchor_c + self._fm_h * np.arange(k0, k0 + n * self.R + 1, dtype=np.float64)
         sch = self.stepper.schedule(c)
-        out = self._advance('_z', u_sat, sch)
+        out = self._advance('_z', force, sch)
         noise = None
         if self.noise_std > 0.0:
             noise = self.noise_std * self._rng.standard_normal((n, 4))
@@ -219,15 +230,42 @@ class GearboxPlant:
             dist = d[:, 2:4]
         out['current'] = u_sat * self._inv_gain
         if not self._lay.n_fa:
-            out['actuator_force'] = u_sat.copy()
+            out['actuator_force'] = force.copy()
         self._n += n
+        self._advance_gain(self._n)  # a step at the next sample is in force from now on
         if self.reference_kind == 'accel':
             self._delayed.push(out['sensors'][:, 0:2])
         return PlantFrame(error=out['sensors'][:, 2:4].copy(), disturbance=dist, extras=out)
 
-    def secondary_path(self, taps: int) -> np.ndarray:
-        """(K=2, J=2, taps) linearised S (SPEC §8): u1, u2 → s3, s4; tap 0 is exactly 0."""
-        return _secondary_path(self.core.rm, self.fs, taps, outputs=(2, 3))
+    def secondary_path(self, taps: int, at_sample: int | None = None) -> np.ndarray:
+        """(K=2, J=2, taps) linearised S (SPEC §8): u1, u2 → s3, s4; tap 0 is exactly 0.
+
+        Column j is scaled by the actuator gain factor (``actuator_gain_steps``) in force at
+        sample ``at_sample`` (default: the next sample): the path from the command u to the
+        error sensors then.
+        """
+        s = _secondary_path(self.core.rm, self.fs, taps, outputs=(2, 3))
+        gain = self.actuator_gain if at_sample is None else self.actuator_gain_at(at_sample)
+        return s if np.all(gain == 1.0) else s * gain[None, :, None]
+
+    @property
+    def actuator_gain(self) -> np.ndarray:
+        """(2,) factors on the GMAs' force constant in force at the next sample."""
+        return self._gain.copy()
+
+    def actuator_gain_at(self, sample: int) -> np.ndarray:
+        """(2,) factors on the GMAs' force constant in force at ``sample`` (of the schedule)."""
+        gain = np.ones(self.num_actuators)
+        for k, g in self._gain_steps:
+            if k > sample:
+                break
+            gain = g.copy()
+        return gain
+
+    @property
+    def actuator_gain_steps(self) -> tuple[tuple[int, tuple[float, float]], ...]:
+        """The schedule of ``actuator_gain_steps``: sorted (sample, (factor_1, factor_2))."""
+        return tuple((k, (float(g[0]), float(g[1]))) for k, g in self._gain_steps)
 
     # ------------------------------------------------------------------ operating commands
     def reset(self, from_static: bool = True) -> None:
@@ -250,6 +288,9 @@ class GearboxPlant:
         self._z = self._initial_state(from_static)
         self._zd = self._z.copy()
         self._delayed.reset()
+        self._gain = np.ones(self.num_actuators)
+        self._gain_next = 0  # index of the next actuator gain step
+        self._advance_gain(0)
 
     def set_speed(self, rpm: float) -> None:
         """Change the motor speed from the next frame on; the mesh phase stays continuous."""
@@ -275,6 +316,54 @@ class GearboxPlant:
         self.stepper.clear_cache()
 
     # ------------------------------------------------------------------ internals
+    def _gain_schedule(
+        self, steps: Sequence[tuple[int, float | Sequence[float]]]
+    ) -> list[tuple[int, np.ndarray]]:
+        """Validated, sorted (sample, (J,) factors) pairs of ``actuator_gain_steps``."""
+        out = []
+        for item in steps:
+            try:
+                k, factor = item
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f'actuator_gain_steps: each step is (sample, factor), got {item!r}'
+                ) from None
+            if isinstance(k, float) and not k.is_integer():
+                raise ValueError(f'actuator_gain_steps: sample index {k!r} is not an integer')
+            g = np.broadcast_to(np.asarray(factor, dtype=float), (self.num_actuators,)).copy()
+            if int(k) < 0 or not np.all(np.isfinite(g)):
+                raise ValueError(f'actuator_gain_steps: bad step {item!r} (sample >= 0, finite '
+                                 'factor)')
+            out.append((int(k), g))
+        out.sort(key=lambda step: step[0])  # stable: of two steps at one sample the later wins
+        return out
+
+    def _advance_gain(self, k: int) -> None:
+        """Put the gain steps at samples <= k into force."""
+        steps = self._gain_steps
+        while self._gain_next < len(steps) and steps[self._gain_next][0] <= k:
+            self._gain = steps[self._gain_next][1].copy()
+            self._gain_next += 1
+
+    def _apply_gain(self, u_sat: np.ndarray) -> np.ndarray:
+        """The blocked forces factor · sat(u) of the frame's samples (u_sat itself while every
+        factor is 1 and no step falls in the frame: bitwise the unscaled run). The steps at
+        samples <= the frame's first are already in force (``reset``, end of ``step``)."""
+        n = len(u_sat)
+        steps, a = self._gain_steps, self._n
+        inside = self._gain_next < len(steps) and steps[self._gain_next][0] < a + n
+        if not inside:
+            return u_sat if np.all(self._gain == 1.0) else u_sat * self._gain
+        g = np.empty_like(u_sat)
+        i = 0
+        while self._gain_next < len(steps) and steps[self._gain_next][0] < a + n:
+            k = steps[self._gain_next][0] - a
+            g[i:k] = self._gain
+            i = max(i, k)
+            self._advance_gain(a + k)
+        g[i:] = self._gain
+        return u_sat * g
+
     def _update_reference_gains(self) -> None:
         g = self.reference_gain
         if isinstance(g, tuple):
