@@ -1,13 +1,14 @@
-"""Cost of recording a lock-step run: ``./avc python bench/record_overhead.py [--reps 3]``.
+"""Cost of recording a lock-step run: ``./avc python bench/record_overhead.py [--graph G]``.
 
-A 10 s FIR-benchmark run (N = 100, 1000 frames) on the 4-process graph, alternately without and
-with the streaming recorder (``./avc launch fir-benchmark --record``'s code path), ``--reps``
-times each. Per run: the plant's steady real-time factor (after frame 0, from its log) and, with
-recording, the recorded count of every topic against what the lock-step contract says was
-published (F frames per frame topic, F + 1 probes, estimates and clocks; F from the plant's log).
-Prints a table and writes bench/out/record_overhead.json. Pass: 0 drops and the median RTF with
-recording within 10 % of the median without.
-"""
+A run of 10 s of signal on the 4-process graph (``--graph fir-benchmark``: N = 100, 1000
+frames; ``--graph gearbox``: the demo's gearbox graph, N = 150, 1 s of pre-identification and
+9.5 s of control, 700 frames), alternately without and with the streaming recorder (``./avc
+launch GRAPH --record``'s code path), ``--reps`` times each. Per run: the plant's steady
+real-time factor (after frame 0, from its log) and, with recording, the recorded count of every
+topic against what the lock-step contract says was published (F frames per frame topic, F + 1
+probes, estimates and clocks; F from the plant's log). Prints a table and writes
+bench/out/record_overhead[_gearbox].json. Pass: 0 drops and the median RTF with recording within
+10 % of the median without."""
 
 from __future__ import annotations
 
@@ -28,16 +29,20 @@ from avc_bringup.recorder import bag_counts
 FRAME_TOPICS = ('/plant/reference', '/plant/error', '/plant/disturbance', '/anc/control',
                 '/spid/error_w', '/actuator/drive')
 PLUS_ONE = ('/spid/probe', '/spid/estimate', '/clock')
+#: Control time per graph: 10 s of signal (the gearbox: + its 1 s of pre-identification, 700
+#: frames of 150 samples; its run length must be whole frames).
+DEFAULT_DURATION = {'fir-benchmark': 10.0, 'gearbox': 9.5}
 
 
-def one_run(record: bool, duration: float, domain: int, work: Path, tag: str) -> dict:
+def one_run(record: bool, duration: float, domain: int, work: Path, tag: str,
+            graph_name: str = 'fir-benchmark') -> dict:
     """One graph run; returns its RTF, wall time and (recording) counts and drops."""
-    graph = load_graph('fir-benchmark')
+    graph = load_graph(graph_name)
     apply_overrides(graph, duration=duration)
     log_dir = work / f'{tag}-logs'
     rec = None
     if record:
-        fields = bag_cli.run_fields_for('fir-benchmark', [], duration)
+        fields = bag_cli.run_fields_for(graph_name, [], duration)
         rec = bag_cli.start_recording(graph, str(work / tag), domain, log_dir, fields)
         if not rec.wait_ready():
             raise RuntimeError(f'recorder did not start: {rec.log_path}')
@@ -51,10 +56,11 @@ def one_run(record: bool, duration: float, domain: int, work: Path, tag: str) ->
             rec.stop()
     wall = time.monotonic() - t0
     text = handle.processes['plant'].log_path.read_text(errors='replace')
-    m = re.search(r'run complete: (\d+) frames', text)
-    frames = int(m.group(1)) if m else 0
+    m = re.search(r'run complete: (\d+) frames of (\d+) samples', text)
+    frames, frame_size = (int(m.group(1)), int(m.group(2))) if m else (0, 0)
     graph_wall, rtf, rt = _parse_plant_log(text)
-    out = {'record': record, 'status': status, 'frames': frames, 'rtf': rtf,
+    out = {'record': record, 'status': status, 'frames': frames, 'frame_size': frame_size,
+           'rtf': rtf,
            'graph_wall_s': graph_wall, 'wall_s': wall, 'round_trip_ms': rt}
     if rec is not None:
         counts = bag_counts(rec.bag)
@@ -70,14 +76,19 @@ def main(argv: list[str] | None = None) -> int:
     """Run the benchmark, print the table, write the JSON."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument('--reps', type=int, default=3)
-    p.add_argument('--duration', type=float, default=10.0)
+    p.add_argument('--graph', default='fir-benchmark', choices=tuple(DEFAULT_DURATION))
+    p.add_argument('--duration', type=float, default=None,
+                   help='signal of control [s] (default: 10 s of signal in all)')
     args = p.parse_args(argv)
+    if args.duration is None:
+        args.duration = DEFAULT_DURATION[args.graph]
     domain = default_domain_id()
     runs = []
     with tempfile.TemporaryDirectory() as tmp:
         for rep in range(args.reps):
             for record in (False, True):
-                r = one_run(record, args.duration, domain, Path(tmp), f'r{rep}-{int(record)}')
+                r = one_run(record, args.duration, domain, Path(tmp), f'r{rep}-{int(record)}',
+                            args.graph)
                 runs.append(r)
                 print(f'rep {rep} {"record " if record else "plain  "} status {r["status"]} '
                       f'frames {r["frames"]} RTF {r["rtf"]} drops '
@@ -97,9 +108,11 @@ def main(argv: list[str] | None = None) -> int:
     for t in last['published']:
         print(f'{t:<20}{last["published"][t]:>10}{last["recorded"][t]:>10}')
     print('PASS' if ok else 'FAIL')
-    out = Path(__file__).resolve().parent / 'out' / 'record_overhead.json'
+    suffix = '' if args.graph == 'fir-benchmark' else f'_{args.graph}'
+    out = Path(__file__).resolve().parent / 'out' / f'record_overhead{suffix}.json'
     out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps({'duration_s': args.duration, 'frame': 100, 'reps': args.reps,
+    out.write_text(json.dumps({'graph': args.graph, 'duration_s': args.duration,
+                               'frame': last['frame_size'], 'reps': args.reps,
                                'median_rtf_plain': med_plain, 'median_rtf_record': med_rec,
                                'rtf_ratio': ratio, 'drops': drops, 'pass': ok, 'runs': runs},
                               indent=1, default=str))

@@ -128,8 +128,8 @@ def test_open_loop_replay_into_a_controller_node(ros, procs, tmp_path, mu_w) -> 
         cmd += ['-p', f'{k}:={format_value(v)}']
     procs.start('controller', cmd)
     out = tmp_path / 'answers'
-    stats = player.play(bag, topics=['plant/reference', 'plant/error', 'spid/error_w',
-                                     'spid/estimate'], lockstep=True, record=out,
+    stats = player.play(bag, topics=['plant/reference', 'spid/error_w', 'spid/estimate'],
+                        lockstep=True, record=out,
                         record_topics=['anc/control'], timeout=40)
     assert stats.published['/plant/reference'] == 100
     assert procs.stop('controller') == 0
@@ -144,12 +144,13 @@ def test_open_loop_replay_into_a_controller_node(ros, procs, tmp_path, mu_w) -> 
         # open loop: the core fed the same recorded inputs gives the node's answers exactly
         run = player.run_config_from_bag(bag, [f'controller.mu_w={mu_w}'])
         ctl = build_cores(run).controller
-        refs, errs, ews, est = (bag.frames('plant/reference'), bag.frames('plant/error'),
-                                bag.frames('spid/error_w'), bag.estimates())
+        refs, ews, est = (bag.frames('plant/reference'), bag.frames('spid/error_w'),
+                          bag.estimates())
         for k0 in sorted(refs):
             o = ctl.control(refs[k0], est[k0])
             assert np.array_equal(np.hstack((o.y, o.q)), answers[k0]), k0
-            ctl.update(errs[k0], np.array(ews[k0][:, :1]), np.array(ews[k0][:, 1:]))
+            e_w, e_s, e = (np.array(ews[k0][:, i:i + 1]) for i in range(3))
+            ctl.update(e, e_w, e_s)
 
 
 @pytest.mark.timeout(60)

@@ -44,8 +44,8 @@ def test_controller_refuses_malformed_frames_and_keeps_controlling(ros, procs,
     proc = procs.start('controller', cmd)
     node = ros.node('fault_injector')
     pubs = {t: node.create_publisher(cls, t, qos) for t, cls, qos in (
-        ('plant/reference', SignalFrame, LOCKSTEP), ('plant/error', SignalFrame, LOCKSTEP),
-        ('spid/error_w', SignalFrame, LOCKSTEP), ('spid/estimate', SecondaryPath, ESTIMATE))}
+        ('plant/reference', SignalFrame, LOCKSTEP), ('spid/error_w', SignalFrame, LOCKSTEP),
+        ('spid/estimate', SecondaryPath, ESTIMATE))}
     controls: list[SignalFrame] = []
     node.create_subscription(SignalFrame, 'anc/control', controls.append, LOCKSTEP)
     diags: list[dict[str, str]] = []
@@ -65,20 +65,20 @@ def test_controller_refuses_malformed_frames_and_keeps_controlling(ros, procs,
     s_hat = 0.1 * rng.standard_normal((1, 1, 32))
     x = np.sin(2 * np.pi * 500 * np.arange(FRAMES * N) / FS)[:, None]
     good = {'reference': lambda k: encode_frame(x[k * N:(k + 1) * N], k * N, FS),
-            'error': lambda k: encode_frame(0.5 * x[k * N:(k + 1) * N], k * N, FS),
-            'error_w': lambda k: encode_frame(np.hstack([0.5 * x[k * N:(k + 1) * N]] * 2),
+            # (e_w, e_s, e): the identifier forwards e with its errors
+            'error_w': lambda k: encode_frame(np.hstack([0.5 * x[k * N:(k + 1) * N]] * 3),
                                               k * N, FS)}
-    bad_nan = np.full((N, 2), 0.1)
+    bad_nan = np.full((N, 3), 0.1)
     bad_nan[4, 0] = np.nan
-    bad_inf = np.full((N, 1), 0.1)
-    bad_inf[2, 0] = np.inf
+    bad_inf = np.full((N, 3), 0.1)
+    bad_inf[2, 2] = np.inf
     # faults sent just before the good frames of frame k (topic, message or raw bytes)
     faults = {
         1: [('plant/reference', encode_frame(np.ones((N, 2)), N, FS))],            # channels
         2: [('plant/reference', encode_frame(np.ones((N - 3, 1)), 2 * N, FS))],    # length
         3: [('plant/reference', encode_frame(np.ones((N, 1)), 3 * N, 8000.0))],    # rate
         4: [('spid/error_w', encode_frame(bad_nan, 4 * N, FS))],                   # NaN
-        5: [('plant/error', encode_frame(bad_inf, 5 * N, FS))],                    # Inf
+        5: [('spid/error_w', encode_frame(bad_inf, 5 * N, FS))],                   # Inf
         6: [('plant/reference', frame_to_cdr(np.ones((N, 1)), 6 * N, FS)[:40])],   # truncated
         8: [('plant/reference', good['reference'](2))],                            # stale
         10: [('plant/reference', encode_frame(np.ones((N, 1)), 10 * N + 3, FS))],  # off grid
@@ -99,8 +99,7 @@ def test_controller_refuses_malformed_frames_and_keeps_controlling(ros, procs,
             pubs['plant/reference'].publish(good['reference'](7))  # duplicate
         ros.spin_until(lambda k=k: len(controls) > k or proc.poll() is not None, 20,
                        f'control frame {k}')
-        for name in ('error', 'error_w'):
-            pubs[f'{"plant" if name == "error" else "spid"}/{name}'].publish(good[name](k))
+        pubs['spid/error_w'].publish(good['error_w'](k))
     ros.spin_until(lambda: proc.poll() is not None or (
         diags and int(diags[-1].get('update/joined', 0)) >= FRAMES), 10, 'the last diagnostics')
     assert proc.poll() is None, procs.log('controller')

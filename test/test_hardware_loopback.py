@@ -32,8 +32,8 @@ ROOT = Path(__file__).resolve().parents[1]
 GRAPH = 'fir-benchmark-rig'
 N = 100
 FS = 10_000.0
-#: extra subscribers of the test node (plant/error, plant/disturbance)
-TAPS = ['plant.error_subscribers=3', 'plant.disturbance_subscribers=1']
+#: the identifier and the test node's tap (plant/error), the tap (plant/disturbance)
+TAPS = ['plant.error_subscribers=2', 'plant.disturbance_subscribers=1']
 
 
 def graph_env() -> dict[str, str]:

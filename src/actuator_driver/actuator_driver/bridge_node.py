@@ -168,6 +168,7 @@ class BridgeNode(AvcNode):
         except BackendError as err:
             raise ConfigError(str(err)) from None
         self.num_frames = round(cfg.duration_s * self.fs / self.n) if cfg.duration_s else 0
+        self.declare_monitors('error_power_db', 'attenuation_db', 'missed_frames')
         self.pub_ref = self.create_publisher(SignalFrame, 'plant/reference', LOCKSTEP_PUB)
         self.pub_err = self.create_publisher(SignalFrame, 'plant/error', LOCKSTEP_PUB)
         self.pub_dist = self.create_publisher(SignalFrame, 'plant/disturbance', LOCKSTEP_PUB)

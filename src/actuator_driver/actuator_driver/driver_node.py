@@ -94,6 +94,7 @@ class DriverNode(AvcNode, LifecycleNode):
         self._names = [f'u{i}' for i in range(self.j)]
         self.join = self.make_join('drive', frame_size=self.n, fs=self.fs)
         self.join.add_input('control', self.j + cfg.num_errors).add_input('probe', self.j)
+        self.declare_monitors('clipped_samples')
         self.pub_drive = self.create_publisher(SignalFrame, 'actuator/drive', LOCKSTEP_PUB)
         self.pub_current = (self.create_publisher(SignalFrame, 'actuator/current', LOCKSTEP_PUB)
                             if cfg.publish_current else None)

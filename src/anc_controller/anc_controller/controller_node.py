@@ -5,8 +5,10 @@ Per frame k (lock-step, DESIGN.md §4):
 1. control: when ``plant/reference`` [k] and the ``spid/estimate`` in force for frame k
    (valid_from = k N) are both there, and the update of frame k-1 is done, publish
    ``anc/control`` [k] = (y, q): J + K channels, y then q;
-2. update: when ``plant/error`` [k] and ``spid/error_w`` [k] (2K channels: e_w then e_s) are both
-   there, ``update(e, e_w, e_s)``.
+2. update: when ``spid/error_w`` [k] is there (3K channels: e_w, e_s, then the e of
+   ``plant/error`` [k] they were formed from), ``update(e, e_w, e_s)``. The controller does not
+   subscribe ``plant/error`` itself: the identifier forwards e with e_w, which saves one delivery
+   per frame on the lock-step critical path (docs/ARCHITECTURE.md).
 
 Both are FrameJoins (avc_common.join); the two alternate strictly (control k, update k,
 control k+1, ...), as the core requires.
@@ -96,16 +98,16 @@ class ControllerNode(AvcNode):
         self.join_control = self.make_join('control', frame_size=self.n, fs=self.fs)
         self.join_control.add_input('reference', cfg.num_references).add_input('estimate', None)
         self.join_update = self.make_join('update', frame_size=self.n, fs=self.fs)
-        self.join_update.add_input('error', k).add_input('error_w', 2 * k)
+        self.join_update.add_input('error_w', 3 * k)
         self._ready: deque[tuple[int, dict[str, Any]]] = deque()
         self._next_control = 0  # first_sample of the next frame allowed to be controlled
+        self.declare_monitors('w_norm')
         self.pub_control = self.create_publisher(SignalFrame, 'anc/control', LOCKSTEP_PUB)
         # raw=True: the callbacks get the CDR bytes, decoded by avc_common.frames (no Python
         # message is built; the same values, see frames.py)
         subs = {t: self.create_subscription(cls, t, cb, qos, raw=True) for t, cls, cb, qos in (
             ('plant/reference', SignalFrame, self._on_reference, LOCKSTEP),
             ('spid/estimate', SecondaryPath, self._on_estimate, ESTIMATE),
-            ('plant/error', SignalFrame, self._on_error, LOCKSTEP),
             ('spid/error_w', SignalFrame, self._on_error_w, LOCKSTEP))}
         # both sides of every match: a sample sent to a reader that has not matched its writer
         # yet is dropped and only repaired at the writer's next heartbeat (a stall of seconds)
@@ -134,9 +136,6 @@ class ControllerNode(AvcNode):
         self._ready.extend(self.join_control.offer('estimate', est))
         self._control_ready()
 
-    def _on_error(self, raw: bytes) -> None:
-        self._update(self.join_update.offer('error', raw))
-
     def _on_error_w(self, raw: bytes) -> None:
         self._update(self.join_update.offer('error_w', raw))
 
@@ -156,7 +155,8 @@ class ControllerNode(AvcNode):
             e_ws = frames['error_w'].data
             # contiguous copies of the slices: the matrix products of the core then sum in the
             # same order as in the in-process pipeline (bit-identical results)
-            self.core.update(frames['error'].data, np.array(e_ws[:, :k]), np.array(e_ws[:, k:]))
+            e_w, e_s, e = (np.array(e_ws[:, i * k:(i + 1) * k]) for i in range(3))
+            self.core.update(e, e_w, e_s)
             self.counters['frames'] += 1
             self._next_control = k0 + self.n
             if self.counters['frames'] % self.monitor_decimation == 0:  # (computed only then)

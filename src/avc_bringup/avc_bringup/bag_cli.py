@@ -341,13 +341,15 @@ def start_recording(graph: Any, name: str | None, domain_id: int, log_dir: Path,
 
 # -- the recorder process ----------------------------------------------------------------------
 def record(bag: Path, topics: dict[str, str], metadata: dict[str, Any], namespace: str = '',
-           drain_s: float = 0.3, max_drain_s: float = 3.0) -> int:
+           drain_s: float = 0.3, max_drain_s: float = 3.0, poll_s: float = 0.01) -> int:
     """Record until SIGINT/SIGTERM, then drain (until ``drain_s`` without a message) and close.
+
+    The recorder is polled every ``poll_s`` (its readers hold :data:`recorder.DEPTH` messages
+    per topic: 1 s of frames at N = 10 and 10 kHz).
 
     :return: 0, or 2 if the bag cannot be created.
     """
     import rclpy
-    from rclpy.experimental import EventsExecutor
     from rclpy.signals import SignalHandlerOptions
 
     from avc_bringup.recorder import BagStream, Recorder
@@ -361,31 +363,28 @@ def record(bag: Path, topics: dict[str, str], metadata: dict[str, Any], namespac
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     old = {s: signal.signal(s, lambda signum, _f: stop.append(signum))
            for s in (signal.SIGINT, signal.SIGTERM)}
-    executor = EventsExecutor()
+    # polled, in no executor (Recorder.poll): no wake-up per message competes with the graph
     rec = Recorder(rclpy.get_default_context(), topics, discover=True, name='recorder',
                    stream=stream, keep=False)
-    executor.add_node(rec.node)
     print(f'recording to {bag} ({len(topics)} topics + discovered ones)', file=sys.stderr,
           flush=True)
     try:
         while not stop:
-            executor.spin_once(timeout_sec=0.1)
+            time.sleep(poll_s)
+            rec.poll()
             stream.tick()
         # drain: what is in flight (the last frames of the graph) still goes into the bag
-        total, quiet, t_end = -1, time.monotonic(), time.monotonic() + max_drain_s
+        quiet, t_end = time.monotonic(), time.monotonic() + max_drain_s
         while time.monotonic() < t_end and time.monotonic() - quiet < drain_s:
-            executor.spin_once(timeout_sec=0.05)
-            now = sum(rec.counts.values())
-            if now != total:
-                total, quiet = now, time.monotonic()
+            time.sleep(poll_s)
+            if rec.poll():
+                quiet = time.monotonic()
     finally:
         for s, h in old.items():
             signal.signal(s, h)
         counts = dict(rec.counts)
         rec.stop_discovery()
-        executor.remove_node(rec.node)
         rec.node.destroy_node()
-        executor.shutdown()
         rclpy.try_shutdown()
         stream.close({'recorded': counts})
     print(f'bag {bag}: ' + ', '.join(f'{t} {n}' for t, n in sorted(counts.items())),

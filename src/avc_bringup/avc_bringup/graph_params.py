@@ -143,7 +143,7 @@ def node_parameters(run: RunConfig, extra_subscribers: int = 0) -> dict[str, dic
         **common, 'plant': run.plant, 'mode': 'lockstep',
         'duration_s': total_samples(run) / run.fs,
         'plant_options': plant_options(run),
-        'reference_subscribers': 1 + x, 'error_subscribers': 2 + x,
+        'reference_subscribers': 1 + x, 'error_subscribers': 1 + x,
         'disturbance_subscribers': x, 'drive_publishers': 1}
     if run.speed_steps:
         out['plant']['speed_steps'] = speed_steps_text(run)

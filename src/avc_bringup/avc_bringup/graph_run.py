@@ -119,37 +119,34 @@ def _parse_plant_log(text: str) -> tuple[float | None, float | None,
 
 
 class _Rclpy:
-    """rclpy for the tap: the default context if free (EventsExecutor), else a private one."""
+    """rclpy for the tap: the default context if free, else a private one. The tap is polled
+    (``Recorder.poll``), in no executor: no wake-up per message competes with the graph."""
 
     def __init__(self, domain_id: int) -> None:
         import rclpy
         self.rclpy = rclpy
         self.own_default = not rclpy.ok()
         if self.own_default:
-            from rclpy.experimental import EventsExecutor
             rclpy.init(domain_id=domain_id)
             self.context = rclpy.get_default_context()
-            self.executor = EventsExecutor(context=self.context)
         elif rclpy.get_default_context().get_domain_id() == domain_id:
-            from rclpy.experimental import EventsExecutor
             self.context = rclpy.get_default_context()
-            self.executor = EventsExecutor(context=self.context)
         else:  # another domain is in use in this process: a context of our own
-            from rclpy.executors import SingleThreadedExecutor
             self.context = rclpy.Context()
             rclpy.init(context=self.context, domain_id=domain_id)
-            self.executor = SingleThreadedExecutor(context=self.context)
         self.private = self.context is not rclpy.get_default_context()
 
     def close(self, node: Any) -> None:
-        """Remove the node, shut the executor (and a context of our own) down."""
-        self.executor.remove_node(node)
+        """Destroy the node (and shut a context of our own down)."""
         node.destroy_node()
-        self.executor.shutdown()
         if self.own_default:  # without context=: rclpy then makes a fresh default context
             self.rclpy.try_shutdown()
         elif self.private:
             self.rclpy.try_shutdown(context=self.context)
+
+
+#: Period of the tap's polling [s] (its readers hold recorder.DEPTH messages per topic).
+TAP_POLL_S = 0.01
 
 
 #: The plant's wait for the tap's acknowledgement of the last frames [s] (graph runs with a tap).
@@ -190,7 +187,6 @@ def run_graph(run_config: RunConfig, domain_id: int | None = None,
     # the tap: the lock-step topics at once (the nodes wait for it); with a bag, every other
     # topic of the graph too (/clock, /diagnostics, monitor/*, ...)
     tap = Recorder(ros.context, TOPIC_TYPES, discover=record_dir is not None, name='graph_tap')
-    ros.executor.add_node(tap.node)
     handle = None
     t0 = time.monotonic()
     try:
@@ -219,17 +215,19 @@ def run_graph(run_config: RunConfig, domain_id: int | None = None,
                 raise GraphRunError(f'timeout after {timeout} s (tap: '
                                     f'{ {t: tap.count(t) for t in TOPIC_TYPES} }); logs in '
                                     f'{handle.log_dir}')
-            ros.executor.spin_once(timeout_sec=0.05)
-            tap.drain()  # (also on the tap's timer; here each turn while the run completes)
-        # Keep spinning while the plant finishes: its last /clock (the end of the run) and
-        # /diagnostics come after the last frame, and only a spinning tap takes them.
+            time.sleep(TAP_POLL_S)
+            tap.poll()
+        # Keep polling while the plant finishes: its last /clock (the end of the run) and
+        # /diagnostics come after the last frame.
         t_end = time.monotonic() + 30.0
         while handle.returncodes().get('plant') is None and time.monotonic() < t_end:
-            ros.executor.spin_once(timeout_sec=0.05)
+            time.sleep(TAP_POLL_S)
+            tap.poll()
         t_end = time.monotonic() + 1.0
         while (record_dir is not None and tap.count('/clock') <= frames
                and time.monotonic() < t_end):
-            ros.executor.spin_once(timeout_sec=0.05)
+            time.sleep(TAP_POLL_S)
+            tap.poll()
         status = handle.wait(30)
         if status is None:
             handle.stop('plant did not exit')

@@ -228,9 +228,9 @@ def verify(bag: BagData, sets: Sequence[str] = ()) -> VerifyReport:
         _compare(report.topics['anc/control'], index, k0, rec['anc/control'].get(k0),
                  np.hstack((out.y, out.q)))
         idout = ident.update(errs[k0], v, np.array(out.q))
-        e_ws = np.hstack((idout.e_w, idout.e_s))
+        e_ws = np.hstack((idout.e_w, idout.e_s, errs[k0]))  # as the identifier node sends it
         _compare(report.topics['spid/error_w'], index, k0, rec['spid/error_w'].get(k0), e_ws)
-        ctl.update(errs[k0], np.array(e_ws[:, :k]), np.array(e_ws[:, k:]))
+        ctl.update(errs[k0], np.array(e_ws[:, :k]), np.array(e_ws[:, k:2 * k]))
         report.frames += 1
     end = starts[0] + report.frames * n
     # after the last frame: the probe and the estimate for the next one

@@ -33,6 +33,7 @@ as ``avc_metadata.json`` next to the MCAP file (they survive a SIGKILL).
 from __future__ import annotations
 
 import json
+import math
 import struct
 import time
 from collections.abc import Mapping
@@ -87,15 +88,33 @@ class Recorder:
             # the first /diagnostics (once a second, and at a node's end) are not missed.
             for topic, type_name in GRAPH_TOPICS.items():
                 self.add_topic(topic, type_name)
+        # With an executor: these timers. Polled (:meth:`poll`, no executor): the same work.
+        self._discover_period = discover_period
+        self._next_discover = 0.0 if discover else math.inf
         self._timer = (self.node.create_timer(discover_period, self.discover) if discover
                        else None)
         from avc_common.node_base import DRAIN_PERIOD_S
         self._drain_timer = self.node.create_timer(DRAIN_PERIOD_S, self.drain)
 
+    def poll(self) -> int:
+        """Take every queued message (and discover new topics when due); return how many.
+
+        For a recorder whose node is in no executor. An executor wakes its thread for every
+        message (a DDS listener event, then the callback): on 2 cores those wake-ups of a
+        recorder taking 9 messages per frame preempt the lock-step graph. Polled every few ms,
+        the messages wait in the readers' queues (depth :data:`DEPTH`) and are taken in a batch,
+        written in the order they were published.
+        """
+        now = time.monotonic()
+        if now >= self._next_discover:
+            self._next_discover = now + self._discover_period
+            self.discover()
+        return self.drain()
+
     def drain(self) -> int:
         """Take the messages an executor left queued (avc_common.node_base.drain_subscriptions)."""
         from avc_common.node_base import drain_subscriptions
-        return drain_subscriptions(self._subs.values())
+        return drain_subscriptions(self._subs.values(), in_order=True)
 
     def _resolve(self, topic: str) -> str:
         """The absolute name of a topic (relative names are under the node's namespace)."""
@@ -175,6 +194,7 @@ class Recorder:
 
     def stop_discovery(self) -> None:
         """Stop polling the graph for new topics."""
+        self._next_discover = math.inf
         if self._timer is not None:
             self._timer.cancel()
 

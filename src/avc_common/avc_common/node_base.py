@@ -124,6 +124,17 @@ class AvcNode(Node):
         return join
 
     # -- monitors and diagnostics ---------------------------------------------------------
+    def declare_monitors(self, *names: str) -> None:
+        """Create the ``monitor/<name>`` publishers now, before the run starts.
+
+        A recorder finds topics by polling the graph; a publisher created at its first sample
+        (lazily, in :meth:`monitor`) can appear after a short lock-step run is already over.
+        """
+        for name in names:
+            if name not in self._monitor_pubs:
+                self._monitor_pubs[name] = self.create_publisher(Float64, f'monitor/{name}',
+                                                                 MONITOR)
+
     def monitor(self, values: dict[str, float], frame_index: int | None = None) -> None:
         """Publish scalars on ``monitor/<name>``, every ``monitor_decimation`` frames.
 
@@ -133,11 +144,9 @@ class AvcNode(Node):
         if frame_index is not None and frame_index % self.monitor_decimation:
             return
         for key, value in values.items():
-            pub = self._monitor_pubs.get(key)
-            if pub is None:
-                pub = self._monitor_pubs[key] = self.create_publisher(
-                    Float64, f'monitor/{key}', MONITOR)
-            pub.publish(Float64(data=float(value)))
+            if key not in self._monitor_pubs:
+                self.declare_monitors(key)
+            self._monitor_pubs[key].publish(Float64(data=float(value)))
 
     def diagnostic_values(self) -> dict[str, Any]:
         """All counters reported on /diagnostics (override to add more)."""
@@ -257,7 +266,7 @@ def plant_side_peers(pub_ref: Any, pub_err: Any, pub_dist: Any, sub_drive: Any,
 DRAIN_PERIOD_S = 0.05
 
 
-def drain_subscriptions(subscriptions: Any) -> int:
+def drain_subscriptions(subscriptions: Any, in_order: bool = False) -> int:
     """Take and dispatch every message still queued in the given rclpy subscriptions; return
     how many.
 
@@ -266,8 +275,12 @@ def drain_subscriptions(subscriptions: Any) -> int:
     here: a test tap missed 430 of 500 frames of one topic, all of them still queued; a lost
     event of a lock-step input stalls the loop). Calling this on a timer takes them; a message
     taken here is not seen again by the executor, whose late event then finds nothing.
+
+    :param in_order: dispatch the messages of all subscriptions in the order they were
+        published (their source timestamps) rather than subscription by subscription (a
+        recorder polled without an executor: its bag stays in publication order).
     """
-    taken = 0
+    taken = []
     for sub in list(subscriptions):
         while True:
             try:
@@ -277,9 +290,12 @@ def drain_subscriptions(subscriptions: Any) -> int:
                 break
             if got is None:
                 break
-            sub.callback(got[0])
-            taken += 1
-    return taken
+            taken.append((sub, got[0], got[1]))
+    if in_order:  # (a stable sort: one subscription's messages keep their order)
+        taken.sort(key=lambda item: item[2].get('source_timestamp', 0))
+    for sub, msg, _ in taken:
+        sub.callback(msg)
+    return len(taken)
 
 
 def _log_cpu(node: Node) -> None:

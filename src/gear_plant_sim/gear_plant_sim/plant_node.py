@@ -198,6 +198,7 @@ class PlantNode(AvcNode):
         self.frame = 0
         self._u_last = np.zeros((self.n, self.plant.num_actuators))
         self._power = PowerWindow()
+        self.declare_monitors('error_power_db', 'attenuation_db', 'missed_frames')
         self.pub_ref = self.create_publisher(SignalFrame, 'plant/reference', LOCKSTEP_PUB)
         self.pub_err = self.create_publisher(SignalFrame, 'plant/error', LOCKSTEP_PUB)
         self.pub_dist = self.create_publisher(SignalFrame, 'plant/disturbance', LOCKSTEP_PUB)

@@ -3,7 +3,8 @@
 Lock-step (DESIGN.md §4): once the driver and the controller are matched it publishes the initial
 ``spid/estimate`` (valid_from = 0, transient local) and ``spid/probe`` [0]. For each frame k,
 when ``plant/error`` [k] and ``anc/control`` [k] (for q) are both there, it updates S-hat with the
-probe it sent for frame k, then publishes ``spid/error_w`` [k] (2K channels: e_w then e_s), the
+probe it sent for frame k, then publishes ``spid/error_w`` [k] (3K channels: e_w, e_s, and the e
+they were formed from, so the controller needs no ``plant/error`` subscription), the
 estimate in force from frame k+1 (valid_from = (k+1) N) and ``spid/probe`` [k+1].
 """
 
@@ -55,10 +56,11 @@ class IdentifierNode(AvcNode):
         self.n, self.fs = cfg.frame_size, cfg.fs
         j, k = cfg.num_actuators, cfg.num_errors
         self._names = {'probe': [f'v{i}' for i in range(j)],
-                       'error_w': [f'e_w{i}' for i in range(k)] + [f'e_s{i}' for i in range(k)]}
+                       'error_w': [f'{name}{i}' for name in ('e_w', 'e_s', 'e') for i in range(k)]}
         self._probes: dict[int, np.ndarray] = {}
         self.join = self.make_join('update', frame_size=self.n, fs=self.fs)
         self.join.add_input('error', k).add_input('control', j + k)
+        self.declare_monitors('probe_gain', 's_hat_norm')
         self.pub_probe = self.create_publisher(SignalFrame, 'spid/probe', LOCKSTEP_PUB)
         self.pub_error_w = self.create_publisher(SignalFrame, 'spid/error_w', LOCKSTEP_PUB)
         self.pub_estimate = self.create_publisher(SecondaryPath, 'spid/estimate', ESTIMATE_PUB)
@@ -104,8 +106,9 @@ class IdentifierNode(AvcNode):
                 self.finish(1, f'no probe was sent for frame {k0}')
                 return
             q = np.array(frames['control'].data[:, j:])  # contiguous, as the pipeline's q
-            out = self.core.update(frames['error'].data, v, q)
-            self.pub_error_w.publish(frame_to_cdr(np.hstack((out.e_w, out.e_s)), k0, self.fs,
+            e = frames['error'].data
+            out = self.core.update(e, v, q)
+            self.pub_error_w.publish(frame_to_cdr(np.hstack((out.e_w, out.e_s, e)), k0, self.fs,
                                                   self._names['error_w']))
             nxt = k0 + self.n
             self.pub_estimate.publish(secondary_path_to_cdr(self.core.s_hat, nxt, self.fs))
