@@ -169,8 +169,8 @@ def gearbox_section(args: argparse.Namespace) -> dict[str, Any]:
     wall = time.perf_counter() - t0
     print(f'\ngearbox, default configuration, actuator gain change at {gb.CHANGE_AT_S} s of '
           f'{gb.DURATION_S} s of control, seeds 0..{len(seeds) - 1}: attenuation [dB] '
-          'f_m / 2 f_m / 3 f_m (smaller of s3 / s4), median (worst) over the runs that did not '
-          'diverge; re-converged: all lines '
+          'f_m / 2 f_m / 3 f_m (smaller of s3 / s4), median (worst) over the runs that had not '
+          'diverged by then; re-converged: all lines '
           f'back above {" / ".join(f"{r:g}" for r in gb.REQUIRED)} dB (bench/gearbox_gain_step.py)'
           '\n')
     print('| change | diverged | before | after | re-converged ≤ 2 s | re-converge median / '
@@ -184,12 +184,10 @@ def gearbox_section(args: argparse.Namespace) -> dict[str, Any]:
     for change in changes:
         rows = [r for r in runs if r['change'] == change]
         s = gb.summary_rows(change, rows)
-        # the attenuation figures of the runs that did not diverge (a diverged one has NaN lines)
-        kept = gb.summary_rows(change, [r for r in rows if not r['diverged']])
-        s.update({k: kept[k] for k in ('before_median_db', 'before_worst_db', 'after_median_db',
-                                        'after_worst_db')})
         table.append(s)
-        print(f"| {change} | {s['diverged']}/{s['runs']} | "
+        early = s.get('diverged_before_change')
+        print(f"| {change} | {s['diverged']}/{s['runs']}"
+              f"{'' if early is None else f' ({early} before the change)'} | "
               f"{lines(s['before_median_db'], s['before_worst_db'])} | "
               f"{lines(s['after_median_db'], s['after_worst_db'])} | "
               f"{s['reconverged_within_2s']}/{s['runs']} | {_s(s['reconverge_s_median'])} / "
@@ -338,7 +336,8 @@ def watchdog_run(lost: Callable[[int], bool], loss_from: int = 150, frames: int 
     def answer() -> None:  # faulted: a safe frame for the newest reference not yet driven
         pending = [key for key in ref_times if key > last_driven]
         if pending:
-            publish(max(pending), core.safe_frame(n))
+            k0 = max(pending)
+            publish(k0, core.safe_frame(n, after_gap=k0 > last_driven + 1))
             join.skip_to((max(pending) + 1) * n)
 
     for t, _, kind, k in sorted(events):
@@ -404,9 +403,13 @@ def _watchdog_fault(name: str, lost: Callable[[int], bool], loss_from: int = 150
              f"{r['pulse_peak_n']:.0f} N; the drive was a 50 N sine)" if again else '')
     dropped = (f"; the {r['control_discarded']} control frames that came after it were "
                'discarded' if r['control_discarded'] else '')
-    return _fault_row(name, f"watchdog trips {trip} (timeout {r['timeout_s'] * 1e3:.0f} ms); "
-                      f"drive ramps to zero over {r['ramp_s'] * 1e3:.0f} ms, then "
-                      f"'{r['state']}' until ~/reset{pulse}{dropped}",
+    held = (f"the bridge holds the last drive frame for {r['held_max']} frames, then writes "
+            'zeros; ' if z is not None and r['trip_s'] is not None
+            and z - loss_from <= r['held_max'] + 1 else '')
+    return _fault_row(name, f"{held}the watchdog trips {trip} (timeout "
+                      f"{r['timeout_s'] * 1e3:.0f} ms) and the driver answers with zeros (no "
+                      f"ramp from the last value after undriven frames), then '{r['state']}' "
+                      f"until ~/reset{pulse}{dropped}",
                       None if z is None else (z - loss_from) * period,
                       r['control_lost'] + r['control_discarded'], **r)
 

@@ -15,7 +15,8 @@ Safety states, checked in this order for every frame:
   zeros and counted, so a NaN born anywhere upstream is stopped here;
 * emergency stop (latched until :meth:`DriveCore.reset`): zeros from the next frame on, no ramp;
 * not enabled (lifecycle inactive, ``enable`` off) or faulted (watchdog): the output ramps
-  linearly from its last value to zero over ``ramp_time_s`` and then stays zero.
+  linearly from its last value to zero over ``ramp_time_s`` and then stays zero; zeros at once
+  after undriven frames (``safe_frame(after_gap=True)``: the plant side already zeroed them).
 
 With the default parameters (current limit above the force limit, slew limit off) the result
 is exactly ``clip(y + v', -force_limit, force_limit)``: the in-process pipeline and the lock-step
@@ -205,7 +206,7 @@ class DriveCore:
             u = self._slew(u)
         return self._emit(u)
 
-    def safe_frame(self, n: int, counted: bool = True) -> np.ndarray:
+    def safe_frame(self, n: int, counted: bool = True, after_gap: bool = False) -> np.ndarray:
         """The (n, J) frame when no control may or can reach the actuators.
 
         E-stop: zeros. Otherwise the linear ramp from the last output to zero (``ramp_time_s``),
@@ -213,6 +214,10 @@ class DriveCore:
 
         :param n: samples.
         :param counted: count the frame in ``frames`` (False when :meth:`drive` did).
+        :param after_gap: frames before this one got no drive frame (the watchdog answers only
+            after its timeout). The plant side has then applied its own miss policy (the
+            bridge: hold, then zero), so a ramp from the last output would put that value back
+            on the actuators: the ramp starts from zero instead (zeros).
         """
         if counted:
             self.counters.frames += 1
@@ -222,7 +227,8 @@ class DriveCore:
             return self._emit(np.zeros((n, self.j)))
         self.counters.extra['ramp_frames'] += 1
         if self._ramp_from is None:
-            self._ramp_from, self._ramp_pos = self.last.copy(), 0
+            start = np.zeros_like(self.last) if after_gap else self.last
+            self._ramp_from, self._ramp_pos = start.copy(), 0
         ramp_n = round(self.config.ramp_time_s * self.fs)
         if ramp_n <= 0:
             return self._emit(np.zeros((n, self.j)))

@@ -310,7 +310,8 @@ class DriverNode(AvcNode, LifecycleNode):
         pending = [k for k in self._ref_times if k > self.last_driven]
         if pending:
             k0 = max(pending)
-            self._publish(k0, self.core.safe_frame(self.n))
+            gap = k0 > self.last_driven + self.n  # frames in between went undriven
+            self._publish(k0, self.core.safe_frame(self.n, after_gap=gap))
             self.join.skip_to(k0 + self.n)
 
     # -- diagnostics ----------------------------------------------------------------------

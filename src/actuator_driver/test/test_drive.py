@@ -79,6 +79,16 @@ def test_estop_zeroes_at_once_and_latches_until_reset():
     np.testing.assert_array_equal(core.drive(np.full((4, 1), 50.0)), 50.0)
 
 
+def test_fault_after_undriven_frames_gives_zeros_not_a_ramp_from_the_old_value():
+    # the watchdog answers only after its timeout: the bridge has held and then zeroed the
+    # actuators meanwhile, so a ramp from the last drive value would be a new step
+    core = DriveCore(DriveConfig(ramp_time_s=0.01), 2, fs=1000.0)
+    core.drive(np.tile([[100.0, -40.0]], (4, 1)))
+    core.set_fault('watchdog')
+    assert np.all(core.safe_frame(6, after_gap=True) == 0.0)
+    assert np.all(core.drive(np.full((6, 2), 7.0)) == 0.0)  # and stays zero while faulted
+
+
 def test_disable_and_fault_ramp_to_zero_over_ramp_time():
     core = DriveCore(DriveConfig(ramp_time_s=0.01), 2, fs=1000.0)  # 10 samples
     core.drive(np.tile([[100.0, -40.0]], (4, 1)))
