@@ -165,7 +165,11 @@ def gearbox_section(args: argparse.Namespace) -> dict[str, Any]:
     changes = args.gearbox_change or list(gb.CHANGES)
     seeds = list(range(args.gearbox_seeds))
     t0 = time.perf_counter()
-    runs = map_jobs(_gearbox_one, [(c, s) for c in changes for s in seeds], args.jobs)
+    try:
+        runs = map_jobs(_gearbox_one, [(c, s) for c in changes for s in seeds], args.jobs)
+    except Exception as err:  # another section's failure must not lose the others
+        print(f'\ngearbox: failed ({type(err).__name__}: {err})')
+        return {'available': True, 'error': f'{type(err).__name__}: {err}'}
     wall = time.perf_counter() - t0
     print(f'\ngearbox, default configuration, actuator gain change at {gb.CHANGE_AT_S} s of '
           f'{gb.DURATION_S} s of control, seeds 0..{len(seeds) - 1}: attenuation [dB] '
