@@ -113,13 +113,21 @@ def test_controller_refuses_malformed_frames_and_keeps_controlling(ros, procs,
         if '/refused/' in key and int(value):
             reason = key.split('/refused/')[1]
             refused[reason] = refused.get(reason, 0) + int(value)
-    # the truncated CDR message counts as 'length' (named in the log)
-    assert refused == expected, (refused, last)
+    # the truncated CDR message counts as 'length' (named in the log). The duplicate of frame
+    # 7 is 'duplicate' while frame 7 is the last joined; if it is taken only after frame 8 was
+    # joined (a message the EventsExecutor left queued is taken by the 50 ms drain), it is
+    # older than the next expected frame: 'stale'. Either way it is refused and named.
+    dup_or_stale = refused.pop('duplicate', 0) + refused.pop('stale', 0)
+    want = dict(expected)
+    assert dup_or_stale == want.pop('duplicate') + want.pop('stale'), (refused, last)
+    assert refused == want, (refused, last)
     log = procs.log('controller')
     for words in ('2 channels, expected 1', 'sample rate 8000.0 Hz', 'non-finite value',
                   'truncated CDR message', 'older than the next expected',
-                  'off the frame grid', 'a second frame with first_sample 70'):
+                  'off the frame grid'):
         assert words in log, (words, log[-3000:])
+    assert ('a second frame with first_sample 70' in log
+            or log.count('older than the next expected') >= 2), log[-3000:]
 
 
 @pytest.mark.timeout(60)
