@@ -8,7 +8,9 @@ start-up takes about 1.4 s) the force constant of both GMAs is multiplied by a f
 (``RunConfig.change``: 'gain0.3', 'gain3', 'sign-flip' = -1; GearboxPlant
 ``actuator_gain_steps``, applied on its exact sample). The controller's loop-gain tracking
 (``gain_track``, on in this configuration) rescales W and its step when it finds the gain grown
-or reversed. Per run:
+or reversed; the ungated divergence watchdog (``watchdog_ungated``, on too) resets W and halves
+its step when the error power runs away. The row 'none' is the same run without a change (its
+windows as if the change came at ``change_at_s``). Per run:
 
 * ``diverged``: the pipeline's divergence (|e| > 1000 max |d| or non-finite), the drive at the
   actuator force limit (200 N), or the error's rms over the last 0.5 s above 1.1 x the
@@ -24,10 +26,12 @@ or reversed. Per run:
   line (both sensors), as bench/gearbox_control.py reports the speed step: the f_m line is only
   ~21-23 dB above the sensor noise (the attenuation is counted down to that floor), so against
   its 20 dB it wavers by +-2 dB, before the change too;
-* ``loop_gain_events``: (time [s of control], loop gain) of each rescale of W.
+* ``loop_gain_events``: (time [s of control], loop gain) of each rescale of W;
+  ``watchdog_events``: (time [s of control], W step scale after it) of each watchdog reset.
 
     OPENBLAS_NUM_THREADS=1 ./avc python bench/gearbox_gain_step.py [--seeds 10]
-        [--change gain0.3 --change gain3 --change sign-flip] [--no-gain-track]
+        [--change none --change gain0.3 --change gain3 --change sign-flip] [--no-gain-track]
+        [--no-watchdog]
 
 prints a table (median / worst over the seeds) and writes bench/out/gearbox_gain_step.json.
 ``gearbox_gain_step_runs(change, seeds)`` is the function other benches import.
@@ -64,13 +68,18 @@ HOP_S = 0.05
 CHANGE_AT_S = 2.0
 DURATION_S = 4.1
 CHANGES = ('gain0.3', 'gain3', 'sign-flip')
+#: The baseline row: the same run without a change (evaluated as if one came at change_at_s).
+NO_CHANGE = 'none'
 
 
 def gearbox_gain_step_config(change: str, seed: int = 0, change_at_s: float = CHANGE_AT_S,
                              duration_s: float = DURATION_S, **overrides: Any
                              ) -> pipeline.RunConfig:
     """The run: the project's gearbox preset with the actuator gain change ``change`` at
-    ``change_at_s`` [s of control]; ``overrides`` are further RunConfig fields."""
+    ``change_at_s`` [s of control] (:data:`NO_CHANGE`: none); ``overrides`` are further
+    RunConfig fields."""
+    if change == NO_CHANGE:
+        return gearbox_run_config(seed=seed, duration_s=duration_s, **overrides)
     return gearbox_run_config(seed=seed, duration_s=duration_s, change_at_s=change_at_s,
                               change=change, **overrides)
 
@@ -81,7 +90,9 @@ def evaluate(res: pipeline.RunResult) -> dict[str, Any]:
     fs = cfg.fs
     rpm = float(cfg.plant_options.get('rpm', 500.0))
     f_m = TEETH * rpm / 60.0
-    a = round(float(cfg.change_at_s or 0.0) * fs)
+    # no change (NO_CHANGE): the same windows as if one came at CHANGE_AT_S
+    at_s = CHANGE_AT_S if cfg.change_at_s is None else cfg.change_at_s
+    a = round(float(at_s) * fs)
     e, d = res.e, res.d
     tail = round(WINDOW_S * fs)
     finite = bool(np.all(np.isfinite(e)) and np.all(np.isfinite(res.u)))
@@ -90,13 +101,16 @@ def evaluate(res: pipeline.RunResult) -> dict[str, Any]:
     # (the pipeline stops a diverged run early, leaving zeros after the stop)
     diverged = bool(res.diverged or not finite or not u_max < 200.0 - 1e-9 or loud)
     early = not (np.all(np.isfinite(e[:a])) and np.max(np.abs(res.u[:a])) < 200.0 - 1e-9)
-    out: dict[str, Any] = {'seed': cfg.seed, 'change': cfg.change, 'diverged': diverged,
+    out: dict[str, Any] = {'seed': cfg.seed,
+                           'change': NO_CHANGE if cfg.change_at_s is None else cfg.change,
+                           'diverged': diverged,
                            'diverged_before_change': False,
                            'u_max': u_max, 'attenuation_before_db': None,
                            'attenuation_after_db': None, 'reconverge_s': None,
                            'reconverge_per_harmonic_s': [None] * len(HARMONICS),
                            'loop_gain_events': [[k / fs, round(g, 4)]
-                                                for k, g in res.loop_gain_events]}
+                                                for k, g in res.loop_gain_events],
+                           'watchdog_events': [[k / fs, s] for k, s in res.watchdog_events]}
     req = np.asarray(REQUIRED)
     with np.errstate(all='ignore'):
         before = spectra.attenuation_db(e[:a], d[:a], fs, f_m, HARMONICS, WINDOW_S)
@@ -182,6 +196,8 @@ def summary_rows(change: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
             'reconverged_within_2s': within,
             'reconverged_within_2s_per_harmonic': per_h,
             'loop_gain_rescales': sum(len(r.get('loop_gain_events', ())) for r in rows),
+            'watchdog_resets': sum(len(r.get('watchdog_events', ())) for r in rows),
+            'watchdog_runs': sum(1 for r in rows if r.get('watchdog_events')),
             'reconverge_s_median': float(np.median(rec)) if rec else None,
             'reconverge_s_worst': max(rec) if len(rec) == len(rows) else None,
             'before_median_db': b_med, 'before_worst_db': b_min,
@@ -191,19 +207,27 @@ def summary_rows(change: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument('--seeds', type=int, default=10, help='seeds 0 .. SEEDS-1')
-    p.add_argument('--change', action='append', choices=CHANGES,
-                   help='changes to run (default: all)')
+    p.add_argument('--change', action='append', choices=(NO_CHANGE, *CHANGES),
+                   help=f'changes to run (default: all, and {NO_CHANGE!r}, the same runs '
+                   'without a change)')
     p.add_argument('--no-gain-track', action='store_true',
                    help='without the loop-gain tracking (the configuration before it)')
+    p.add_argument('--no-watchdog', action='store_true',
+                   help='without the ungated divergence watchdog (the configuration before it)')
     p.add_argument('--out', default=None,
                    help='JSON output (default bench/out/gearbox_gain_step[_no_gain_track].json)')
     args = p.parse_args(argv)
-    overrides: dict[str, Any] = ({'controller_options': {'gain_track': False}}
-                                 if args.no_gain_track else {})
+    ctl: dict[str, Any] = {}
+    if args.no_gain_track:
+        ctl['gain_track'] = False
+    if args.no_watchdog:
+        ctl['watchdog_ungated'] = False
+    overrides: dict[str, Any] = {'controller_options': ctl} if ctl else {}
     if args.out is None:
-        args.out = str(OUT / ('gearbox_gain_step_no_gain_track.json' if args.no_gain_track
-                              else 'gearbox_gain_step.json'))
-    changes = args.change or list(CHANGES)
+        suffix = ''.join(s for s, on in (('_no_gain_track', args.no_gain_track),
+                                         ('_no_watchdog', args.no_watchdog)) if on)
+        args.out = str(OUT / f'gearbox_gain_step{suffix}.json')
+    changes = args.change or [NO_CHANGE, *CHANGES]
     seeds = list(range(args.seeds))
     t0 = time.perf_counter()
     result: dict[str, Any] = {'config': gearbox_gain_step_config(changes[0],
@@ -211,14 +235,15 @@ def main(argv: list[str] | None = None) -> int:
                               'change_at_s': CHANGE_AT_S, 'duration_s': DURATION_S,
                               'required_db': REQUIRED, 'changes': {}}
     print(f'gearbox, default configuration (modified)'
-          f'{", without the loop-gain tracking" if args.no_gain_track else ""}, actuator gain '
+          f'{", without the loop-gain tracking" if args.no_gain_track else ""}'
+          f'{", without the divergence watchdog" if args.no_watchdog else ""}, actuator gain '
           f'change at {CHANGE_AT_S} s of {DURATION_S} s of control, seeds 0..{args.seeds - 1}; '
           'attenuation [dB] f_m / 2 f_m / 3 f_m, smaller of s3/s4: median (worst) over the runs '
           'that did not diverge\n')
     print('| change | diverged (before the change) | re-converged <= 2 s: all lines | f_m / '
           '2 f_m / 3 f_m | re-converge median / worst | last 0.5 s before | last 0.5 s of the '
-          'run | W rescales |')
-    print('|---|---|---|---|---|---|---|---|')
+          'run | W rescales | watchdog resets (runs) |')
+    print('|---|---|---|---|---|---|---|---|---|')
     for change in changes:
         rows = gearbox_gain_step_runs(change, seeds, **overrides)
         s = summary_rows(change, rows)
@@ -231,7 +256,8 @@ def main(argv: list[str] | None = None) -> int:
               f'{" / ".join(str(c) for c in s["reconverged_within_2s_per_harmonic"])} | '
               f'{med} / {worst} s | {_cell(s["before_median_db"], s["before_worst_db"])} | '
               f'{_cell(s["after_median_db"], s["after_worst_db"])} | '
-              f'{s["loop_gain_rescales"]} |', flush=True)
+              f'{s["loop_gain_rescales"]} | {s["watchdog_resets"]} ({s["watchdog_runs"]}) |',
+              flush=True)
     result['wall_s'] = round(time.perf_counter() - t0, 1)
     result['load_average'] = os.getloadavg()
     out = pathlib.Path(args.out)

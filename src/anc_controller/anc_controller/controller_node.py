@@ -164,6 +164,15 @@ class ControllerNode(AvcNode):
         if done:
             self._control_ready()
 
+    def diagnostic_values(self) -> dict[str, Any]:
+        """Counters, and the core's watchdog resets of W (gated and ungated), the ungated
+        watchdog's back-offs of the W step and the step scale now."""
+        values = super().diagnostic_values()
+        values['watchdog_resets'] = self.core.resets
+        values['watchdog_backoffs'] = self.core.backoffs
+        values['w_step_scale'] = self.core.mu_scale
+        return values
+
 
 def main(args: list[str] | None = None) -> None:
     """Entry point ``controller_node``."""

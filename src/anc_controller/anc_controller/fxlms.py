@@ -24,7 +24,11 @@ relative to S_hat, tracked from the control's own transients (:class:`LoopGainTr
 W descends e_w^2; Q learns the part of e_w that the reference predicts (with q_control: the
 primary path d = P*x alone), so that e_s is free of it. The gate holds W until
 P(e_s) < gate_ratio P(e - e_w); the watchdog resets W and closes the gate when
-P(e_w) > watchdog_factor x its level at the opening.
+P(e_w) > watchdog_factor x its level at the opening. Without the gate, ``watchdog_ungated``
+is the divergence watchdog: P(e_w) over watchdog_tau samples against watchdog_ref_factor x a slow
+reference level (memory watchdog_memory, from the first frame of adaptation, W = 0); when it
+fires W is reset to zero and the W step backed off (x watchdog_backoff, floor
+watchdog_mu_floor mu_w).
 
 Block form: within a frame of N samples the filters are frozen and each update is the sum of the
 N per-sample terms (block LMS). With N = 1 this is exactly the per-sample algorithm.
@@ -93,7 +97,29 @@ class ControllerConfig:
                           '[samples]', lo=1, hi=10**7)
     watchdog_factor: float = param(2.0, 'divergence watchdog: reset W to zero and close the gate '
                                    'when P(e_w) exceeds this multiple of its level when the gate '
-                                   'opened (W = 0); 0: off. Only with the gate', lo=0.0, hi=1e6)
+                                   'opened (W = 0); 0: off. Only with the gate (without it: '
+                                   'watchdog_ungated)', lo=0.0, hi=1e6)
+    watchdog_ungated: bool = param(False, 'divergence watchdog without the identification gate '
+                                   '(only while the gate is off): from the first frame of '
+                                   'adaptation on, reset W to zero when P(e_w) over '
+                                   'watchdog_tau samples exceeds watchdog_ref_factor x its slow '
+                                   'reference (over watchdog_memory samples), and multiply the '
+                                   'W step by watchdog_backoff (floor watchdog_mu_floor x mu_w)',
+                                   read_only=True)
+    watchdog_ref_factor: float = param(3.0, 'the ungated watchdog fires when P(e_w) exceeds this '
+                                       'multiple of its reference level; 0: off', lo=0.0,
+                                       hi=1e6, read_only=True)
+    watchdog_tau: float = param(2000.0, 'time constant of the ungated watchdog\'s error power '
+                                '[samples] (longer than a start-up or speed-step transient)',
+                                lo=1.0, hi=1e9, read_only=True)
+    watchdog_memory: float = param(10000.0, 'memory of the ungated watchdog\'s reference level '
+                                   '(exponential average of P(e_w), initialised with the first '
+                                   'frame of adaptation, W = 0) [samples]', lo=1.0, hi=1e12,
+                                   read_only=True)
+    watchdog_backoff: float = param(0.5, 'factor applied to the W step at each ungated watchdog '
+                                    'reset', lo=0.0, hi=1.0, read_only=True)
+    watchdog_mu_floor: float = param(0.125, 'the backed-off W step never falls below this '
+                                     'fraction of mu_w', lo=0.0, hi=1.0, read_only=True)
     adapt_after: int = param(0, 'samples before W adapts (offline pre-identification time)', lo=0,
                              hi=10**9, read_only=True)
     gain_track: bool = param(False, 'track a common gain rho of the secondary path relative to '
@@ -304,11 +330,27 @@ class AdaptiveController:
                                                    config.watchdog_factor, self.k,
                                                    config.decentralized, enabled=self.gated,
                                                    fast=self.fast)
+        # Divergence watchdog without the gate (watchdog_ungated, docs/ALGORITHM.md): the state
+        # [P_fast, P_ref, hold, started] in one array (one kernel argument); the W step scale.
+        self.guarded = bool(config.watchdog_ungated and not self.gated
+                            and config.watchdog_ref_factor > 0)
+        self._guard = np.zeros(4)
+        self._guard_fired = False  # it fired in the last frame
+        self.mu_scale = 1.0  # the W step is mu_w mu_scale (/ rho)
+        self.guard_resets = 0
+        #: (sample, W step scale after it) at each reset of the ungated watchdog
+        self.watchdog_events: list[tuple[int, float]] = []
 
     @property
     def resets(self) -> int:
-        """Watchdog resets of W so far."""
-        return self.supervisor.resets
+        """Watchdog resets of W so far (the gated watchdog's and the ungated one's)."""
+        return self.supervisor.resets + self.guard_resets
+
+    @property
+    def backoffs(self) -> int:
+        """Resets of the ungated watchdog that lowered the W step (not yet at its floor)."""
+        return sum(1 for i, (_, s) in enumerate(self.watchdog_events)
+                   if s < (self.watchdog_events[i - 1][1] if i else 1.0))
 
     @property
     def gate_opened_at(self) -> list[int]:
@@ -370,7 +412,10 @@ class AdaptiveController:
         start, self.samples = self.samples, self.samples + n
         eps = e_w if cfg.method == 'modified' else e
         rows = self._supervise(e, e_w, e_s) if self.gated else None
-        if start + n > cfg.adapt_after and (rows is None or rows.any()):
+        gfire = self._guard_frame(start, e_w) if self.guarded else False
+        if gfire:
+            self.w[...] = 0.0  # the ungated watchdog: W reset, no update from this frame
+        if start + n > cfg.adapt_after and (rows is None or rows.any()) and not gfire:
             xf_win = self._xf_line.window()  # (N, K J I, L_w)
             first = max(0, cfg.adapt_after - start)  # samples of the frame before adaptation
             if first:
@@ -393,8 +438,8 @@ class AdaptiveController:
                 else:
                     self._w2[rows] *= leak
             self._w2 -= mu * grad
-        if (self.use_q and cfg.q_method == 'ls' and rows is not None
-                and self.supervisor.any_fired):
+        if self.use_q and cfg.q_method == 'ls' and (gfire or (rows is not None
+                                                               and self.supervisor.any_fired)):
             # The transient that fired the watchdog (t = e_s + Q*x followed -2 S*y of the wrong
             # control) is in the LS statistics and would stay in e_s for ~q_memory samples,
             # above the probe response: forget it and this frame; the next solve re-learns P
@@ -415,14 +460,63 @@ class AdaptiveController:
                 if cfg.leak_q:
                     self._q2 *= (1.0 - cfg.mu_q * cfg.leak_q) ** n
                 self._q2 += mu * grad_q
+        if gfire:
+            self._backoff()
         if self._tracker is not None:
             r = self._taps(self._x_win, cfg.taps_q).reshape(n, -1)
             self._track_gain(start, r, self._s_y, e_w)
         self._x_win = None
 
+    def _guard_frame(self, start: int, e_w: np.ndarray) -> bool:
+        """The ungated divergence watchdog on this frame (before the W update): True when it
+        fires. From the first frame with control samples (W = 0 throughout it) on::
+
+            P_fast <- a P_fast + (1 - a) mean e_w^2,  a = (1 - 1/watchdog_tau)^N
+            fire when P_fast > watchdog_ref_factor P_ref (or not finite), not in the hold-off
+            P_ref  <- b P_ref + (1 - b) mean e_w^2,  b = (1 - 1/watchdog_memory)^N, unless it
+                      fired or holds
+
+        both initialised with the first frame's power. On a fire P_fast restarts at P_ref and
+        the watchdog holds for N + L_s samples (the plant's response to the discarded control).
+        """
+        self._guard_fired = False
+        cfg = self.config
+        n = len(e_w)
+        if start + n <= cfg.adapt_after:
+            return False
+        g = self._guard
+        p = float(np.vdot(e_w, e_w)) / e_w.size
+        fire = False
+        if g[3] == 0.0:
+            g[0] = g[1] = p
+            g[3] = 1.0
+            return False
+        a = (1.0 - 1.0 / cfg.watchdog_tau) ** n
+        g[0] = a * g[0] + (1.0 - a) * p
+        if g[2] <= 0.0 and not g[0] <= cfg.watchdog_ref_factor * g[1]:
+            fire = True
+            g[0] = g[1]
+            g[2] = float(n + self.taps_s)
+        elif g[2] <= 0.0:
+            b = (1.0 - 1.0 / cfg.watchdog_memory) ** n
+            g[1] = b * g[1] + (1.0 - b) * p
+        g[2] = max(0.0, g[2] - n)
+        self._guard_fired = fire
+        return fire
+
+    def _backoff(self) -> None:
+        """After an ungated watchdog reset (W is zero): count it, lower the W step."""
+        cfg = self.config
+        self.guard_resets += 1
+        self.mu_scale = max(self.mu_scale * cfg.watchdog_backoff, cfg.watchdog_mu_floor)
+        self.watchdog_events.append((self.samples, self.mu_scale))
+
     def _mu_w(self) -> float:
-        """The W step: mu_w, divided by the tracked loop gain (``gain_track``)."""
+        """The W step: mu_w, times the ungated watchdog's back-off, divided by the tracked loop
+        gain (``gain_track``)."""
         mu = self.config.mu_w
+        if self.mu_scale != 1.0:
+            mu = mu * self.mu_scale
         return mu / self.loop_gain if self.loop_gain != 1.0 else mu
 
     def _track_gain(self, start: int, r: np.ndarray, s_y: np.ndarray, e_w: np.ndarray) -> None:
@@ -431,7 +525,7 @@ class AdaptiveController:
         L_s samples after its start (the response to the pre-identification's probe has passed
         then), while W adapts; a watchdog reset forgets the statistics."""
         sup = self.supervisor
-        if self.gated and sup.any_fired:
+        if (self.gated and sup.any_fired) or self._guard_fired:
             self._tracker.reset()
             return
         if start < self.config.adapt_after + self.taps_s or (self.gated and not sup.any_open):
@@ -481,15 +575,22 @@ class AdaptiveController:
         # scalars go straight in (kernels.coerce_scalars made the float fields floats).
         leak_w = (1.0 - cfg.mu_w * cfg.leak_w) ** (n - first) if cfg.leak_w else 1.0
         leak_q = (1.0 - cfg.mu_q * cfg.leak_q) ** n if cfg.leak_q else 1.0
-        fires, starts = kernels.controller_update(
+        guarded = self.guarded
+        fires, starts, gfire = kernels.controller_update(
             e, e_w, e_s, self.gated, sup._state, sup._flags,
             (1.0 - 1.0 / sup.tau) ** n if self.gated else 1.0, sup.ratio,
             sup.watchdog_factor, self._decentralized, self.w, self._fe,
             start + n > cfg.adapt_after, first, self._modified, self._mu_w(), cfg.normalized,
             cfg.norm_eps, leak_w, self._q_kind, self.q, self._q_r, self._q_c, self._xe,
-            (1.0 - 1.0 / cfg.q_memory) ** n, cfg.q_reg, cfg.mu_q, cfg.normalize_q, leak_q)
+            (1.0 - 1.0 / cfg.q_memory) ** n, cfg.q_reg, cfg.mu_q, cfg.normalize_q, leak_q,
+            guarded, self._guard, (1.0 - 1.0 / cfg.watchdog_tau) ** n if guarded else 1.0,
+            (1.0 - 1.0 / cfg.watchdog_memory) ** n if guarded else 1.0,
+            cfg.watchdog_ref_factor, float(n + self.taps_s))
         if self.gated:
             sup.record(n, fires, starts)
+        self._guard_fired = gfire
+        if gfire:
+            self._backoff()
         if self._tracker is not None:
             xe, taps_q = self._xe, cfg.taps_q  # r[t, i L_q + l] = x_i(t - l) = xe[i, hx + t - l]
             hx = xe.shape[1] - n

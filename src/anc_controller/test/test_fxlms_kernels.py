@@ -55,6 +55,9 @@ CASES = {
     'decentralised nlms': {'decentralized': True, 'q_method': 'nlms', 'mu_q': 0.005,
                            'gate': False},
     'unequal lengths': {'taps_w': 5, 'taps_q': 12},
+    'ungated watchdog fires': {'gate': False, 'watchdog_ungated': True,
+                               'watchdog_ref_factor': 1.05,
+                               'watchdog_tau': 5.0, 'watchdog_memory': 200.0},
 }
 
 
@@ -68,6 +71,7 @@ def test_kernels_equal_the_numpy_form(name):
     np.testing.assert_allclose(fast.w, ref.w, rtol=0, atol=TOL * (np.abs(ref.w).max() + 1))
     np.testing.assert_allclose(fast.q, ref.q, rtol=0, atol=TOL * (np.abs(ref.q).max() + 1))
     assert fast.resets == ref.resets
+    assert fast.watchdog_events == ref.watchdog_events
     assert fast.gate_opened_at == ref.gate_opened_at
     assert fast.samples == ref.samples
 
@@ -75,6 +79,8 @@ def test_kernels_equal_the_numpy_form(name):
 def test_gate_case_exercises_the_supervisor():
     _, ctl = drive(ControllerConfig(**CASES['gate opens, watchdog fires']), True)
     assert ctl.gate_opened_at and ctl.resets > 0 and ctl.w_norm > 0
+    _, ctl = drive(ControllerConfig(**CASES['ungated watchdog fires']), True)
+    assert ctl.guard_resets > 1 and ctl.mu_scale < 1.0
 
 
 @pytest.mark.parametrize('shape', [(1, 1, 1), (3, 2, 1), (1, 3, 2)])

@@ -259,6 +259,9 @@ class RunResult:
     #: Loop-gain rescales of the controller (``gain_track``): (sample from the start of control,
     #: the new loop gain rho).
     loop_gain_events: list[tuple[int, float]] = field(default_factory=list)
+    #: Resets of the controller's ungated divergence watchdog (``watchdog_ungated``): (sample
+    #: from the start of control, the W step scale after it).
+    watchdog_events: list[tuple[int, float]] = field(default_factory=list)
 
     def summary(self) -> dict[str, Any]:
         """The figures of merit (JSON-ready)."""
@@ -273,6 +276,7 @@ class RunResult:
             'diverged': self.diverged,
             'final_w_norm': float(self.w_norm[-1]) if len(self.w_norm) else 0.0,
             'loop_gain_events': [[int(k), float(g)] for k, g in self.loop_gain_events],
+            'watchdog_events': [[int(k), float(s)] for k, s in self.watchdog_events],
             'mu_max_eq20': mu_max_eq20(self),
             'samples': len(self.e),
             'wall_time_s': self.wall_time_s,
@@ -368,7 +372,8 @@ def run(config: RunConfig, *, snapshots_s: Sequence[float] = (), progress: bool 
                      probe_gain=gain[first_frame:], s_hat=ident.s_hat.copy(),
                      s_true=cores.plant.secondary_path(config.taps), s_hat_snapshots=snapshots,
                      wall_time_s=wall, diverged=is_diverged,
-                     loop_gain_events=[(k - n_pre, g) for k, g in ctl.gain_events])
+                     loop_gain_events=[(k - n_pre, g) for k, g in ctl.gain_events],
+                     watchdog_events=[(k - n_pre, s) for k, s in ctl.watchdog_events])
 
 
 def _progress_bar(total: int) -> Callable[..., None]:

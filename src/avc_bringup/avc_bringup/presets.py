@@ -37,7 +37,11 @@ control section; bench/gearbox_control.py; test/test_gearbox_closed_loop.py):
   pre-identification and a gain margin of only ~1.2 (per-frame gain 1.35, unstable above ~1.6),
   a change of the actuators' force constant by x 3 or a reversal makes W diverge within ~10
   frames; the controller estimates the common gain of the secondary path relative to S_hat
-  from the control's own transient and rescales W and its step (docs/ALGORITHM.md).
+  from the control's own transient and rescales W and its step (docs/ALGORITHM.md);
+* divergence watchdog without the gate ('modified': controller watchdog_ungated): the 1 s
+  pre-identified S_hat of some seeds (4, 9) overestimates S at f_m, whose loop gain is then
+  1.7-2.1 (unstable above ~1.6); when P(e_w) over 0.2 s exceeds 3x its slow (1 s) reference,
+  W is reset to zero and the W step halved (docs/ALGORITHM.md).
 
 ``GEARBOX_REFERENCE_METHOD`` ('fxlms-true-s': S_hat = the plant's linearised secondary path) is the
 reference result: ``gearbox_run_config(method=GEARBOX_REFERENCE_METHOD)``.
@@ -63,6 +67,10 @@ GEARBOX_PREID_S = 1.0
 GEARBOX_PROBE_VARIANCE = 10.0  # N^2, during pre-identification (constant probe)
 GEARBOX_MU_S = 0.02
 GEARBOX_ENERGY_REF = 100.0  # m/s^2 (Eq. 19 gain g = e_w^2 / e_ref^2 during control)
+#: The ungated divergence watchdog: factor, fast time constant and reference memory [samples].
+GEARBOX_WATCHDOG_FACTOR = 3.0
+GEARBOX_WATCHDOG_TAU = 2000.0
+GEARBOX_WATCHDOG_MEMORY = 10000.0
 
 
 def gearbox_plant_options(**overrides: Any) -> dict[str, Any]:
@@ -87,7 +95,17 @@ def gearbox_run_config(**overrides: Any) -> RunConfig:
     # loop-gain tracking (docs/ALGORITHM.md; 'modified' only: it needs the control term of q):
     # a change of the actuators' gain rescales W and the W step instead of letting the loop,
     # with its gain margin of ~1.2, diverge.
-    controller = {'gate': False, 'watchdog_factor': 0.0, 'gain_track': method == 'modified'}
+    # The divergence watchdog without the gate ('modified', docs/ALGORITHM.md): P(e_w) over
+    # 0.2 s above 3x its slow reference (1 s) resets W and halves the W step; the speed-step
+    # transient and the gain changes stay below 2.2x (seeds 0-9), a diverging loop passes 3x at
+    # ~90 N of drive. Not for 'eriksson' (W on e with the constant probe: its start-up
+    # transients pass 3x) nor for the reference 'fxlms-true-s' (true S; no pre-identification,
+    # so the reference level would be the plant's first frame).
+    controller = {'gate': False, 'watchdog_factor': 0.0, 'watchdog_ungated': method == 'modified',
+                  'watchdog_ref_factor': GEARBOX_WATCHDOG_FACTOR,
+                  'watchdog_tau': GEARBOX_WATCHDOG_TAU,
+                  'watchdog_memory': GEARBOX_WATCHDOG_MEMORY,
+                  'gain_track': method == 'modified'}
     # the identifier mirrors the controller's gate and watchdog: both off (module docstring).
     # S_hat step per unit of the nominal probe variance (normalize_probe off): normalising by the
     # actual probe power (g^2 sigma^2, g ~ 1e-4 here) multiplies the step by up to 1/probe_floor

@@ -51,6 +51,14 @@ class LoopParams:
     gain_track_info: float = 10.0
     gain_track_t: float = 5.0
     gain_track_band: float = 2.0
+    # Divergence watchdog without the gate (AdaptiveController._guard_frame): P(e_w) over
+    # watchdog_tau against watchdog_ref_factor x a slow reference; W reset, step backed off.
+    watchdog_ungated: bool = False
+    watchdog_ref_factor: float = 3.0
+    watchdog_tau: float = 2000.0
+    watchdog_memory: float = 10000.0
+    watchdog_backoff: float = 0.5
+    watchdog_mu_floor: float = 0.125
 
 
 def run_loop(p: LoopParams, x: np.ndarray, d: np.ndarray, s_true: np.ndarray,
@@ -67,7 +75,8 @@ def run_loop(p: LoopParams, x: np.ndarray, d: np.ndarray, s_true: np.ndarray,
     :param s_fixed: (K, J, L) S_hat for 'fxlms'.
     :param s_after: (K, J, Ls) true secondary path from sample ``change_at`` on (applied to the
         whole input history, as the FIR benchmark plant does).
-    :return: e, e_w, y, v (T, .), the final w, q, s_hat, and gain_events [(sample + 1, rho)].
+    :return: e, e_w, y, v (T, .), the final w, q, s_hat, gain_events [(sample + 1, rho)] and
+        guard_events [(sample + 1, W step scale)] (the ungated watchdog's resets).
     """
     t_len, n_ref = x.shape
     n_err = d.shape[1]
@@ -106,6 +115,12 @@ def run_loop(p: LoopParams, x: np.ndarray, d: np.ndarray, s_true: np.ndarray,
     t_ab = np.zeros((nq, 2 * n_err))
     t_zz = t_ze = t_ee = t_m = 0.0
     gain_events = []
+    guarded = p.watchdog_ungated and not gated and p.watchdog_ref_factor > 0
+    g_a, g_b = 1.0 - 1.0 / p.watchdog_tau, 1.0 - 1.0 / p.watchdog_memory
+    g_fast = g_ref = 0.0  # the ungated watchdog: fast power, reference, hold-off, started
+    g_hold, g_started = 0, False
+    scale = 1.0  # the W step scale (its back-off)
+    guard_events = []
     out = {name: np.zeros((t_len, width)) for name, width in
            (('e', n_err), ('e_w', n_err), ('y', n_act), ('v', n_act))}
     for n in range(t_len):
@@ -185,14 +200,37 @@ def run_loop(p: LoopParams, x: np.ndarray, d: np.ndarray, s_true: np.ndarray,
                     for j in range(n_act):
                         s_hat[k, j] += step * e_s[k] * vbuf[j]
             hold = max(0, hold - 1)
+        # The ungated divergence watchdog: reset W, back off its step.
+        gfired = False
+        if guarded:
+            pe = float(np.mean(e_w * e_w))
+            if not g_started:
+                g_fast = g_ref = pe
+                g_started = True
+            else:
+                g_fast = g_a * g_fast + (1 - g_a) * pe
+                if g_hold <= 0 and not g_fast <= p.watchdog_ref_factor * g_ref:
+                    gfired = True
+                    w[...] = 0.0
+                    g_fast = g_ref
+                    g_hold = 1 + lt
+                    scale = max(scale * p.watchdog_backoff, p.watchdog_mu_floor)
+                    guard_events.append((n + 1, scale))
+                elif g_hold <= 0:
+                    g_ref = g_b * g_ref + (1 - g_b) * pe
+                g_hold = max(0, g_hold - 1)
         # Control updates (Eqs. 13, 16, 17).
         eps = e_w if p.method == 'modified' else e
-        mu_w = p.mu_w / rho if rho != 1.0 else p.mu_w
-        if is_open:
+        mu_w = p.mu_w
+        if scale != 1.0:
+            mu_w = mu_w * scale
+        if rho != 1.0:
+            mu_w = mu_w / rho
+        if is_open and not gfired:
             for j in range(n_act):
                 for i in range(n_ref):
                     w[j, i] -= mu_w * sum(xfbuf[k, j, i] * eps[k] for k in range(n_err))
-        if p.method == 'modified' and p.q_method == 'ls' and gated and fired:
+        if p.method == 'modified' and p.q_method == 'ls' and ((gated and fired) or gfired):
             rq[...] = 0.0  # the controller forgets the LS statistics of the transient
             cq[...] = 0.0
         elif p.method == 'modified' and p.q_method == 'ls':
@@ -209,7 +247,7 @@ def run_loop(p: LoopParams, x: np.ndarray, d: np.ndarray, s_true: np.ndarray,
                     q[k, i] += mu_q * e_s[k] * xbuf[i]
         # Loop-gain tracking: e_w = P x + rho S_hat * y + residual, by least squares with
         # forgetting (p eliminated), from L_s samples on, while W adapts; reset by the watchdog.
-        if p.gain_track and gated and fired:
+        if p.gain_track and ((gated and fired) or gfired):
             t_g[...] = 0.0
             t_ab[...] = 0.0
             t_zz = t_ze = t_ee = t_m = 0.0
@@ -242,5 +280,5 @@ def run_loop(p: LoopParams, x: np.ndarray, d: np.ndarray, s_true: np.ndarray,
         gain = min(float(np.mean(e_w * e_w)) / p.energy_ref ** 2, p.gain_max)
         for name, val in (('e', e), ('e_w', e_w), ('y', y), ('v', v)):
             out[name][n] = val
-    out.update(w=w, q=q, s_hat=s_hat, gain_events=gain_events)
+    out.update(w=w, q=q, s_hat=s_hat, gain_events=gain_events, guard_events=guard_events)
     return out

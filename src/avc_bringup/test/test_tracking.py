@@ -91,5 +91,8 @@ def test_gearbox_reconverges_after_an_actuator_gain_change(change: str, seed: in
 
 @pytest.mark.filterwarnings('ignore::RuntimeWarning')  # ||W|| overflows: it does diverge
 def test_gearbox_gain3_diverges_without_the_loop_gain_tracking() -> None:
-    res = gearbox_gain_step('gain3', 0, controller_options={'gain_track': False})
+    # (and without the ungated divergence watchdog, which alone catches it by backing off the
+    # W step: test_watchdog.py)
+    res = gearbox_gain_step('gain3', 0, controller_options={'gain_track': False,
+                                                            'watchdog_ungated': False})
     assert res.diverged or np.max(np.abs(res.u)) >= 200.0

@@ -94,7 +94,7 @@ def warm_up() -> None:
     scale_probe(x, 1.0, f(1), 0, f((n, 1)))
     controller_update(x, x, x, True, f((4, 1)), b3.copy(), 0.5, 0.0, 0.0, False, s3.copy(),
                       xe.copy(), True, 0, True, 0.0, False, 1e-6, 1.0, 1, s3.copy(), f((2, 2)),
-                      f((2, 1)), xe, 1.0, 0.0, 0.0, True, 1.0)
+                      f((2, 1)), xe, 1.0, 0.0, 0.0, True, 1.0, True, f(4), 0.5, 0.9, 3.0, 3.0)
     identify_frame(x, x, x, s3.copy(), xe.copy(), True, f((n, 1)), f((n, 1)), True, f((4, 1)),
                    b3.copy(), 0.5, 0.0, 0.0, False, s3.copy(), True, 1.0, 1.0, True, 0.5, 2,
                    1.0, 0.01, 0.01, 0.5, True, f(5))
@@ -646,14 +646,17 @@ def controller_update(e: np.ndarray, e_w: np.ndarray, e_s: np.ndarray, gated: bo
                       normalized: bool, norm_eps: float, leak_w: float, q_method: int,
                       qf: np.ndarray, r: np.ndarray, cq: np.ndarray, xe: np.ndarray,
                       lam: float, q_reg: float, mu_q: float, normalize_q: bool,
-                      leak_q: float) -> tuple[int, int]:
+                      leak_q: float, guarded: bool, guard: np.ndarray, guard_decay: float,
+                      ref_decay: float, guard_factor: float,
+                      guard_hold: float) -> tuple[int, int, bool]:
     """AdaptiveController.update in one call (see its numpy form for the equations).
 
-    (gated) the supervisor on the frame, W reset where the watchdog fired; W adapted in the
-    rows whose gate is open (adapt: past adapt_after; first: samples of the frame before it;
-    leak_w: the frame's leakage factor of W); then Q (q_method 1: LS, 2: NLMS with the leakage
-    factor leak_q, 0: none). flags (3, G): the supervisor's is_open, fired, started.
-    Returns (watchdog fires, gate openings).
+    (gated) the supervisor on the frame, W reset where the watchdog fired; (guarded) the
+    ungated watchdog (:func:`guard_frame`), W reset when it fires; W adapted in the rows whose
+    gate is open, unless the ungated watchdog fired (adapt: past adapt_after; first: samples of
+    the frame before it; leak_w: the frame's leakage factor of W); then Q (q_method 1: LS, 2:
+    NLMS with the leakage factor leak_q, 0: none). flags (3, G): the supervisor's is_open,
+    fired, started. Returns (watchdog fires, gate openings, the ungated watchdog fired).
     """
     nj = w.shape[0]
     is_open, fired = flags[0], flags[1]
@@ -667,6 +670,13 @@ def controller_update(e: np.ndarray, e_w: np.ndarray, e_s: np.ndarray, gated: bo
             if fired[g]:  # W reset; Q's LS statistics below (AdaptiveController._supervise)
                 w[j] = 0.0
             rows[j] = is_open[g]
+    gfire = False
+    if guarded and adapt:
+        gfire = guard_frame(e_w, guard, guard_decay, ref_decay, guard_factor, guard_hold)
+        if gfire:
+            for j in range(nj):
+                w[j] = 0.0
+                rows[j] = False
     if adapt:
         any_row = False
         for j in range(nj):
@@ -674,14 +684,43 @@ def controller_update(e: np.ndarray, e_w: np.ndarray, e_s: np.ndarray, gated: bo
         if any_row:
             update_w(w, fe, e_w if modified else e, first, rows, decentralized, mu_w,
                      normalized, norm_eps, leak_w)
-    if q_method == 1 and gated and fires > 0:
+    if q_method == 1 and ((gated and fires > 0) or gfire):
         r[:] = 0.0  # forget the LS statistics of the transient (AdaptiveController.update)
         cq[:] = 0.0
     elif q_method == 1:
         update_q_ls(qf, r, cq, xe, e_s, lam, q_reg, decentralized)
     elif q_method == 2:
         update_q_nlms(qf, xe, e_s, decentralized, mu_q, normalize_q, norm_eps, leak_q)
-    return fires, starts
+    return fires, starts, gfire
+
+
+@_jit
+def guard_frame(e_w: np.ndarray, guard: np.ndarray, decay: float, ref_decay: float,
+                factor: float, hold: float) -> bool:
+    """AdaptiveController._guard_frame (the ungated divergence watchdog) on one frame, in
+    place on guard = [P_fast, P_ref, hold, started]; True when it fires."""
+    n, nk = e_w.shape
+    acc = 0.0
+    for t in range(n):
+        for k in range(nk):
+            z = e_w[t, k]
+            acc += z * z
+    p = acc / (n * nk)
+    if guard[3] == 0.0:
+        guard[0] = p
+        guard[1] = p
+        guard[3] = 1.0
+        return False
+    guard[0] = decay * guard[0] + (1.0 - decay) * p
+    fire = False
+    if guard[2] <= 0.0 and not guard[0] <= factor * guard[1]:
+        fire = True
+        guard[0] = guard[1]
+        guard[2] = hold
+    elif guard[2] <= 0.0:
+        guard[1] = ref_decay * guard[1] + (1.0 - ref_decay) * p
+    guard[2] = max(0.0, guard[2] - n)
+    return fire
 
 
 @_jit
