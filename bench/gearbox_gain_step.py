@@ -26,6 +26,10 @@ windows as if the change came at ``change_at_s``). Per run:
   line (both sensors), as bench/gearbox_control.py reports the speed step: the f_m line is only
   ~21-23 dB above the sensor noise (the attenuation is counted down to that floor), so against
   its 20 dB it wavers by +-2 dB, before the change too;
+* ``reconverge_to_before_s``: the same with each line's threshold lowered to its own level
+  before the change minus :data:`BACK_MARGIN_DB` where that was below the requirement (a line
+  the run never held at 20 dB, because it is cancelled into the sensor noise, is back when it
+  is back where it was); None if never;
 * ``loop_gain_events``: (time [s of control], loop gain) of each rescale of W;
   ``watchdog_events``: (time [s of control], W step scale after it) of each watchdog reset.
 
@@ -62,6 +66,8 @@ REQUIRED = (20.0, 30.0, 20.0)
 HARMONICS = (1, 2, 3)
 TEETH = 28
 WINDOW_S = 0.5
+#: Re-convergence to the level before the change: each line within this much of it [dB].
+BACK_MARGIN_DB = 3.0
 HOP_S = 0.05
 #: Change time [s of control] and run length: 1 s of pre-identification + 4.1 s = 340 frames of
 #: 150 samples (the graph runs whole frames), 2.1 s after the change.
@@ -123,6 +129,10 @@ def evaluate(res: pipeline.RunResult) -> dict[str, Any]:
         times, track = spectra.attenuation_vs_time(e[a:], d[a:], fs, f_m, HARMONICS,
                                                    window_s=WINDOW_S, hop_s=HOP_S)
     conv = spectra.convergence_time(times, track, req) if len(times) else None
+    back = None
+    if len(times) and 'attenuation_before_db' in out:
+        floor = np.minimum(req[:, None], np.asarray(out['attenuation_before_db']) - BACK_MARGIN_DB)
+        back = spectra.convergence_time(times, track, floor)
     # per harmonic (both sensors), as bench/gearbox_control.py: f_m is at the noise floor
     per_h = [spectra.convergence_time(times, track[:, h:h + 1], req[h:h + 1])
              if len(times) else None for h in range(len(HARMONICS))]
@@ -130,6 +140,7 @@ def evaluate(res: pipeline.RunResult) -> dict[str, Any]:
     margin = np.min(track - req[None, :, None], axis=(1, 2)) if len(times) else np.zeros(0)
     out.update(attenuation_after_db=after.round(2).tolist(),
                reconverge_s=None if conv is None else round(conv, 3),
+               reconverge_to_before_s=None if back is None else round(back, 3),
                reconverge_per_harmonic_s=[None if t is None else round(t, 3) for t in per_h],
                worst_margin_db=[(round(float(t), 3), round(float(m), 2))
                                 for t, m in zip(times, margin, strict=True)])
@@ -185,6 +196,8 @@ def summary_rows(change: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
 
     rec = [r['reconverge_s'] for r in rows if r['reconverge_s'] is not None and not r['diverged']]
     within = sum(1 for t in rec if t <= 2.0)
+    back = sum(1 for r in rows if not r['diverged'] and r.get('reconverge_to_before_s') is not None
+               and r['reconverge_to_before_s'] <= 2.0)
     per_h = [sum(1 for r in rows if not r['diverged'] and r['reconverge_per_harmonic_s'][h]
                  is not None and r['reconverge_per_harmonic_s'][h] <= 2.0)
              for h in range(len(HARMONICS))]
@@ -195,6 +208,7 @@ def summary_rows(change: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
             'diverged_before_change': sum(r.get('diverged_before_change', False) for r in rows),
             'reconverged_within_2s': within,
             'reconverged_within_2s_per_harmonic': per_h,
+            'back_to_before_within_2s': back,
             'loop_gain_rescales': sum(len(r.get('loop_gain_events', ())) for r in rows),
             'watchdog_resets': sum(len(r.get('watchdog_events', ())) for r in rows),
             'watchdog_runs': sum(1 for r in rows if r.get('watchdog_events')),
@@ -241,9 +255,9 @@ def main(argv: list[str] | None = None) -> int:
           'attenuation [dB] f_m / 2 f_m / 3 f_m, smaller of s3/s4: median (worst) over the runs '
           'that did not diverge\n')
     print('| change | diverged (before the change) | re-converged <= 2 s: all lines | f_m / '
-          '2 f_m / 3 f_m | re-converge median / worst | last 0.5 s before | last 0.5 s of the '
-          'run | W rescales | watchdog resets (runs) |')
-    print('|---|---|---|---|---|---|---|---|---|')
+          '2 f_m / 3 f_m | back to the level before <= 2 s | re-converge median / worst | last '
+          '0.5 s before | last 0.5 s of the run | W rescales | watchdog resets (runs) |')
+    print('|---|---|---|---|---|---|---|---|---|---|')
     for change in changes:
         rows = gearbox_gain_step_runs(change, seeds, **overrides)
         s = summary_rows(change, rows)
@@ -254,7 +268,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f'| {change} | {s["diverged"]}/{n} ({s["diverged_before_change"]}) | '
               f'{s["reconverged_within_2s"]}/{n} | '
               f'{" / ".join(str(c) for c in s["reconverged_within_2s_per_harmonic"])} | '
-              f'{med} / {worst} s | {_cell(s["before_median_db"], s["before_worst_db"])} | '
+              f'{s["back_to_before_within_2s"]}/{n} | {med} / {worst} s | '
+              f'{_cell(s["before_median_db"], s["before_worst_db"])} | '
               f'{_cell(s["after_median_db"], s["after_worst_db"])} | '
               f'{s["loop_gain_rescales"]} | {s["watchdog_resets"]} ({s["watchdog_runs"]}) |',
               flush=True)

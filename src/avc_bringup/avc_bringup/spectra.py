@@ -211,8 +211,9 @@ def attenuation_vs_time(e: np.ndarray, d: np.ndarray, fs: float, f_m: float | np
 def convergence_time(times: np.ndarray, att: np.ndarray, thresholds: np.ndarray,
                      start_s: float = 0.0) -> float | None:
     """First time >= start_s from which every entry of att (T, H, K) stays >= its threshold
-    (H,) [dB] to the end; None if never."""
-    ok = np.all(att >= np.asarray(thresholds, dtype=float)[None, :, None], axis=(1, 2))
+    [dB] to the end (thresholds (H,) per harmonic, or (H, K) per line); None if never."""
+    th = np.asarray(thresholds, dtype=float)
+    ok = np.all(att >= (th[:, None] if th.ndim == 1 else th)[None], axis=(1, 2))
     ok &= times >= start_s
     if not ok[-1]:
         return None
