@@ -26,8 +26,10 @@ configuration with a change of both actuators' force constant (x 0.3, x 3, sign 
 messages_lost}): in process, on the nodes' own cores and joins with a simulated clock (no ROS):
 malformed frames into the controller's joins, a non-finite control frame and an E-stop into the
 drive core, and the driver node's watchdog with the control frames stopped or interrupted.
-Multi-process faults (node kill / restart, a network link cut) go into
-:data:`MULTI_PROCESS_FAULTS` (empty: not measured here yet).
+Multi-process faults (``--multi-process``, :data:`MULTI_PROCESS_FAULTS`, avc_bringup.faults:
+the runs of test/test_fault_restart.py and test/test_fault_netns.py): each node of the
+free-running loopback rig SIGKILLed and restarted, and the link between a rig host and a
+controller host (two network namespaces) cut for 1.5 s; node logs under bench/out/faults/.
 
 Writes bench/out/robustness.json (tables, every run, the fault rows). At most two worker
 processes (``--jobs``).
@@ -426,9 +428,86 @@ def fault_control_outage() -> FaultRow:
 #: In-process fault scenarios (cheap: the cores and joins, a simulated clock).
 FAULTS: list[FaultScenario] = [fault_malformed_frames, fault_nonfinite_control, fault_estop,
                                fault_controller_dead, fault_control_outage]
-#: Multi-process fault scenarios (node kill / restart, a network-namespace link cut): the hook
-#: for the graph-level faults, each a FaultScenario like the ones above. None measured yet.
-MULTI_PROCESS_FAULTS: list[FaultScenario] = []
+
+
+# -- multi-process faults (avc_bringup.faults: the same runs as test/test_fault_*.py) ----------
+def _graph_row(fault: str, r: dict[str, Any], kind: str) -> FaultRow:
+    """A fault row from the figures of avc_bringup.faults.analyse; ``kind`` is what was lost:
+    'control' (the watchdog trips), 'drive' (the bridge's hold, then zeros), 'probe' (control
+    goes on) or 'device' (the bridge itself)."""
+    from avc_bringup.faults import RECOVER_FRAMES
+    t, rec = r['time_to_safe_s'], r['recovered_s']
+    safe = {
+        'control': f"output zero for good {_ms(t)} after the fault (bridge hold 50 ms, driver's "
+                   f'watchdog 200 ms + ramp 50 ms), the watchdog fault cleared by itself after '
+                   f'{RECOVER_FRAMES} frames of control on time',
+        'drive': f'no drive frames: the bridge held the last one 5 frames, then zeros '
+                 f'({_ms(t)}); the restarted driver joined the current frames at once',
+        'probe': 'control never lost: the driver drove the control frames without a probe (W and '
+                 'S-hat frozen meanwhile); the restarted identifier started from S-hat = 0',
+        'device': 'the device loop stopped with the bridge; restarted, first_sample from 0 and '
+                  'the handshake again, the consumers re-aligned on it (W kept)'}[kind]
+    back = ('never back to >= 20 dB' if rec is None else
+            f'>= 20 dB again {rec:.1f} s after the restart / restore')
+    final = r['final_attenuation_db']
+    outcome = (f"{safe}; {r['nonfinite_frames']} non-finite output frames; {back}"
+               + ('' if final is None else f' ({final:.0f} dB at the end)')
+               + f"; the observer lost {r['tap_gaps']} plant/error frames")
+    return _fault_row(fault, outcome, t, r['uncontrolled_frames'], **r)
+
+
+def _ms(t: float | None) -> str:
+    return '–' if t is None else f'{t * 1e3:.0f} ms'
+
+
+def _run_dir(name: str) -> pathlib.Path:
+    return ROOT / 'bench' / 'out' / 'faults' / f'{name}-{time.strftime("%Y%m%d-%H%M%S")}'
+
+
+def _with_domain(run: Callable[[int], dict[str, Any]]) -> dict[str, Any]:
+    """Run with a ROS domain id of its own (lock file, as the tests), on localhost."""
+    from avc_bringup.isolation import claim_domain_id
+    domain, fd = claim_domain_id()
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    os.environ.setdefault('NUMBA_CACHE_DIR', str(ROOT / '.numba_cache'))
+    try:
+        return run(domain)
+    finally:
+        os.close(fd)
+
+
+def fault_kill_restart(node: str) -> FaultScenario:
+    """A node of the free-running loopback rig SIGKILLed once controlled, restarted 1 s later."""
+    def scenario() -> FaultRow:
+        from avc_bringup.faults import kill_restart
+        r = _with_domain(lambda d: kill_restart(node, _run_dir(f'kill-{node}'), d))
+        what = {'plant': 'the hardware bridge (loopback)'}.get(node, f'the {node}')
+        kind = {'controller': 'control', 'driver': 'drive', 'identifier': 'probe',
+                'plant': 'device'}[node]
+        return _graph_row(f'{what} killed (SIGKILL) mid-run, restarted 1 s later (loopback '
+                          'rig, free-running)', r, kind)
+    scenario.__name__ = f'fault_kill_{node}'
+    return scenario
+
+
+def fault_link_cut() -> FaultRow:
+    """The rig host and the controller host (two network namespaces, a veth pair, UDP only):
+    the link down for 1.5 s, then up."""
+    from avc_bringup.faults import link_cut, netns_available
+    why = netns_available()
+    name = ('network link cut for 1.5 s between the rig host (bridge + driver) and the '
+            'controller host (controller + identifier), two network namespaces')
+    if why:
+        return _fault_row(name, f'not run: {why}', None, None)
+    r = _with_domain(lambda d: link_cut(_run_dir('link-cut'), d, suffix=str(os.getpid() % 1000)))
+    return _graph_row(name, r, 'control')
+
+
+#: Multi-process fault scenarios (``--multi-process``, about 2 min): each node of the
+#: free-running rig killed and restarted, and the link between two hosts cut and restored.
+MULTI_PROCESS_FAULTS: list[FaultScenario] = [
+    *(fault_kill_restart(node) for node in ('controller', 'identifier', 'driver', 'plant')),
+    fault_link_cut]
 
 
 def fault_section(args: argparse.Namespace) -> dict[str, Any]:
@@ -436,17 +515,18 @@ def fault_section(args: argparse.Namespace) -> dict[str, Any]:
     scenarios = FAULTS + (MULTI_PROCESS_FAULTS if args.multi_process else [])
     rows = [f() for f in scenarios]
     print('\nfaults (in process: the nodes\' cores and joins, simulated clock; N = 100 at 10 kHz '
-          'for the drive and watchdog rows)\n')
+          'for the drive and watchdog rows' + ('; then the multi-process rows: the rig '
+                                               'free-running through the real graph'
+                                               if args.multi_process else '') + ')\n')
     print('| fault | what happened | time to safe drive | messages lost |')
     print('|---|---|---|---|')
     for r in rows:
         t = r['time_to_safe_drive_s']
         print(f"| {r['fault']} | {r['outcome']} | {'–' if t is None else f'{t * 1e3:.0f} ms'} | "
               f"{'–' if r['messages_lost'] is None else r['messages_lost']} |")
-    if not (args.multi_process and MULTI_PROCESS_FAULTS):
-        print('\nmulti-process faults (node kill / restart, network link cut): not available '
-              '(hook: robustness.MULTI_PROCESS_FAULTS, --multi-process); the dead-controller '
-              'case through the real graph is test/test_hardware_loopback.py')
+    if not args.multi_process:
+        print('\nmulti-process faults (node kill / restart, network link cut): --multi-process '
+              '(about 2 min; the same runs as test/test_fault_restart.py, test_fault_netns.py)')
     return {'rows': rows, 'multi_process': bool(args.multi_process and MULTI_PROCESS_FAULTS)}
 
 

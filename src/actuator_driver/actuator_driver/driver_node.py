@@ -23,6 +23,16 @@ reference frame with no valid control frame after that time is a fault (armed on
 ``watchdog_arm_frames`` drive frames are out): the drive of it and of every later reference
 frame ramps to zero. A control frame with a non-finite value never reaches the drive (the
 core's guard zeroes it). State and counters are on /diagnostics.
+
+Free-running (``free_running: true``, set by the launcher for the hardware bridge or a plant in
+``mode: free``; lock-step unchanged): the join resyncs after a gap or a restart
+(avc_common.join), a plant side whose numbering restarted is followed (its reference frames
+re-arm the watchdog), and the probe is not waited for: a control frame whose probe is not there
+(the identifier is dead or restarting) is driven without one (``probe_missing``), so the
+identifier's death does not stop control. ``watchdog_recover_frames`` > 0 clears a watchdog
+fault by itself once control has been back on time for that many consecutive reference frames
+(an unattended rig that must resume after a restart or a link loss); 0 (default) latches it
+until ``~/reset``.
 """
 
 from __future__ import annotations
@@ -71,6 +81,12 @@ class DriverNodeConfig:
                                      'first-frame costs such as JIT compilation are no fault)',
                                      lo=1,
                                      hi=1_000_000, read_only=True)
+    free_running: bool = param(False, 'the plant side is paced by a clock (hardware bridge, '
+                               'plant mode free): resync after a gap or a restart, the probe is '
+                               'not waited for', read_only=True)
+    watchdog_recover_frames: int = param(0, 'clear a watchdog fault once control frames came on '
+                                         'time for this many consecutive reference frames; 0: '
+                                         'latched until ~/reset', lo=0, hi=1_000_000)
     publish_current: bool = param(False, 'also publish the coil currents on actuator/current '
                                   '[A] (GMA model)', read_only=True)
 
@@ -92,8 +108,14 @@ class DriverNode(AvcNode, LifecycleNode):
         self.configure_error = ''
         self.n, self.fs, self.j = cfg.frame_size, cfg.fs, cfg.num_actuators
         self._names = [f'u{i}' for i in range(self.j)]
-        self.join = self.make_join('drive', frame_size=self.n, fs=self.fs)
-        self.join.add_input('control', self.j + cfg.num_errors).add_input('probe', self.j)
+        self.free = cfg.free_running
+        # with the watchdog on, the plant side's references tell a restart of its numbering
+        # (a far-behind control frame may be a late one, replayed after a link came back)
+        self._watch_refs = self._drive_params.config.watchdog_timeout_s > 0
+        self.join = self.make_join('drive', frame_size=self.n, fs=self.fs, resync=self.free,
+                                   restarts=not self._watch_refs, on_resync=self._on_resync)
+        self.join.add_input('control', self.j + cfg.num_errors).add_input(
+            'probe', self.j, required=not self.free)
         self.declare_monitors('clipped_samples')
         self.pub_drive = self.create_publisher(SignalFrame, 'actuator/drive', LOCKSTEP_PUB)
         self.pub_current = (self.create_publisher(SignalFrame, 'actuator/current', LOCKSTEP_PUB)
@@ -111,6 +133,8 @@ class DriverNode(AvcNode, LifecycleNode):
         self._nonfinite: dict[int, np.ndarray] = {}  # first_sample -> the control's y
         self.last_driven = -1  # first_sample of the last published drive frame
         self._ref_times: dict[int, float] = {}  # watchdog: reference first_sample -> arrival
+        self._last_control = -1  # first_sample of the newest valid control frame (recovery)
+        self._on_time = 0  # consecutive reference frames with control on time (recovery)
         if self._drive_params.config.watchdog_timeout_s > 0:
             self.create_subscription(SignalFrame, 'plant/reference', self._on_reference,
                                      LOCKSTEP)
@@ -235,7 +259,9 @@ class DriverNode(AvcNode, LifecycleNode):
         except FrameError as err:
             self.join.refuse('control', err)
             return
-        if not np.isfinite(frame.data).all():
+        if np.isfinite(frame.data).all():
+            self._last_control = max(self._last_control, frame.first_sample)
+        else:
             # keep it from the join (which would refuse it and stall the frame): the core's
             # guard zeroes the frame and counts it
             self._nonfinite[frame.first_sample] = np.array(frame.data[:, :self.j])
@@ -258,10 +284,16 @@ class DriverNode(AvcNode, LifecycleNode):
             y = self._nonfinite.pop(k0, None)
             if y is None:
                 y = np.array(frames['control'].data[:, :self.j])
+            probe = frames.get('probe')
+            if probe is None:  # free-running only (lock-step waits for it)
+                self.counters['probe_missing'] += 1
+                v = np.zeros((self.n, self.j))
+            else:
+                v = probe.data
             if self.core is None:
                 u = np.zeros((self.n, self.j))
             else:
-                u = self.core.drive(y, frames['probe'].data)
+                u = self.core.drive(y, v)
             self._publish(k0, u)
 
     def _publish(self, k0: int, u: np.ndarray) -> None:
@@ -278,13 +310,48 @@ class DriverNode(AvcNode, LifecycleNode):
                          self.core.counters.frames)
 
     # -- watchdog -------------------------------------------------------------------------
+    def _on_resync(self, expected: int, k0: int, kind: str) -> None:
+        """The join re-aligned; after a restart of the plant side's numbering, follow it."""
+        if kind == 'restart':
+            self._follow_restart(k0)
+
+    def _follow_restart(self, k0: int) -> None:
+        """Frames from k0 on are new (the plant side's numbering went back to k0)."""
+        if self.last_driven >= k0:
+            self.counters['plant_restarts'] += 1
+        self.last_driven = min(self.last_driven, k0 - self.n)
+        self._last_control = min(self._last_control, k0 - self.n)
+        self._ref_times.clear()
+        if self._watch_refs and self.join.next_first_sample > k0:
+            self.join.realign(k0)
+
     def _on_reference(self, msg: SignalFrame) -> None:
         k0 = int(msg.first_sample)
+        if self.free and k0 < self.last_driven - self.join.max_pending * self.n:
+            self._follow_restart(k0)  # the plant side restarted its numbering
+        if self.core is not None and self.core.fault and self.cfg.watchdog_recover_frames:
+            self._recover(k0)
         # armed after the start-up frames: the peers' first frames are slow (JIT, discovery)
         if k0 > self.last_driven and self.counters['frames'] >= self.cfg.watchdog_arm_frames:
             self._ref_times[k0] = time.monotonic()
         if self.core is not None and self.core.fault:
             self._answer_references()
+
+    def _recover(self, k0: int) -> None:
+        """Faulted, reference frame k0 arrived: count it as on time if the control frame of
+        the frame before it is there; enough in a row clear the fault (watchdog only)."""
+        if not self.core.fault.startswith('watchdog'):
+            return
+        self._on_time = self._on_time + 1 if self._last_control >= k0 - self.n else 0
+        if self._on_time >= self.cfg.watchdog_recover_frames:
+            self.get_logger().warning(f'watchdog: control frames on time for {self._on_time} '
+                                      f'reference frames, fault cleared at frame {k0}')
+            self.core.reset()
+            self._on_time = 0
+            self._ref_times.clear()
+            self.counters['watchdog_recoveries'] += 1
+            self.status_message = self.core.state
+            self.join.skip_to(k0)
 
     def _check_watchdog(self) -> None:
         core, timeout = self.core, self._drive_params.config.watchdog_timeout_s

@@ -18,11 +18,28 @@ Fixed estimate (standard FxLMS with the true S, method 'fxlms-true-s' of the pip
 ``avc_bringup.graph_params.fixed_s_hat_text``) the controller filters x by that estimate and
 ignores the content of ``spid/estimate`` (it still waits for it, so the graph keeps its shape
 and its lock-step order).
+
+Free-running (``free_running: true``, set by the launcher for the hardware bridge or a plant in
+``mode: free``; lock-step is unchanged): the joins resync (avc_common.join) and the controller
+does not wait for anything the clock does not wait for. It controls each reference frame with
+the newest estimate it has (not the one valid for that frame: after an identifier restart none
+would ever be); the update of a frame whose ``spid/error_w`` has not come when the next
+reference frame is there is lost (``updates_lost``: W is not adapted for it; waiting would make
+every later drive frame late for the bridge); references
+that do not continue the last controlled one (a gap, a restarted plant side) restart the
+filter lines from zero (``line_restarts``). Of a backlog of reference frames (a stall, or the
+queue of a restarted controller) only the newest is controlled (``references_dropped``): the
+drive of a frame is due at the bridge before the next frame's reference. W is kept: the rig
+and its paths are the same, so control resumes at once (a restarted controller starts from
+W = 0, as at any start). W adapts only on frames whose reference came paced by the device
+clock (avc_common.join.PaceMonitor; ``updates_unpaced`` otherwise): a backlog replayed after a
+link outage was never driven, its errors would push W the wrong way.
 """
 
 from __future__ import annotations
 
 import sys
+import time
 from collections import deque
 from dataclasses import dataclass
 from typing import Any
@@ -33,7 +50,8 @@ import yaml
 from anc_controller.fxlms import AdaptiveController, ControllerConfig
 from avc_common.config import ConfigError, param
 from avc_common.frames import FrameError, decode_secondary_path, frame_to_cdr
-from avc_common.node_base import AvcNode, run_node
+from avc_common.join import PaceMonitor
+from avc_common.node_base import AvcNode, run_node, take_queued
 from avc_common.qos import ESTIMATE, LOCKSTEP, LOCKSTEP_PUB
 from avc_interfaces.msg import SecondaryPath, SignalFrame
 
@@ -58,6 +76,10 @@ class ControllerNodeConfig:
                              "taps: [...]}' (row-major); set: spid/estimate is only waited for, "
                              "its taps are not used (standard FxLMS with a known S); '': use the "
                              'estimates', read_only=True)
+    free_running: bool = param(False, 'the plant side is paced by a clock (hardware bridge, '
+                               'plant mode free): the joins resync after a gap or a restart, '
+                               'the newest estimate is used, a lost update is skipped',
+                               read_only=True)
 
 
 def parse_fixed_s_hat(text: str, shape: tuple[int, int, int]) -> np.ndarray | None:
@@ -95,12 +117,23 @@ class ControllerNode(AvcNode):
         self.n, self.fs = cfg.frame_size, cfg.fs
         j, k = cfg.num_actuators, cfg.num_errors
         self._names = [f'y{i}' for i in range(j)] + [f'q{i}' for i in range(k)]
-        self.join_control = self.make_join('control', frame_size=self.n, fs=self.fs)
-        self.join_control.add_input('reference', cfg.num_references).add_input('estimate', None)
-        self.join_update = self.make_join('update', frame_size=self.n, fs=self.fs)
+        self.free = cfg.free_running
+        self.join_control = self.make_join('control', frame_size=self.n, fs=self.fs,
+                                           resync=self.free)
+        self.join_control.add_input('reference', cfg.num_references)
+        if not self.free:  # lock-step: the estimate valid for the frame; free: the newest
+            self.join_control.add_input('estimate', None)
+        self.join_update = self.make_join('update', frame_size=self.n, fs=self.fs,
+                                          resync=self.free)
         self.join_update.add_input('error_w', 3 * k)
         self._ready: deque[tuple[int, dict[str, Any]]] = deque()
         self._next_control = 0  # first_sample of the next frame allowed to be controlled
+        self._s_hat: np.ndarray | None = None  # free-running: the newest estimate
+        self._awaiting: int | None = None  # free-running: frame controlled, update not yet done
+        self._last_controlled: int | None = None
+        self.pace = PaceMonitor(self.n, self.fs)  # free-running: may a frame adapt W?
+        self._paced: dict[int, bool] = {}
+        self._adapt = False  # free-running: the frame awaiting its update may adapt W
         self.declare_monitors('w_norm')
         self.pub_control = self.create_publisher(SignalFrame, 'anc/control', LOCKSTEP_PUB)
         # raw=True: the callbacks get the CDR bytes, decoded by avc_common.frames (no Python
@@ -116,6 +149,7 @@ class ControllerNode(AvcNode):
                              **{f'{t} publishers': (s.get_publisher_count, 1)
                                 for t, s in subs.items()}},
                             cfg.match_timeout_s, self._control_ready)
+        self._sub_reference = subs['plant/reference']
 
     def _on_change(self, name: str, value: Any) -> None:
         if name == 'monitor_decimation':
@@ -123,7 +157,16 @@ class ControllerNode(AvcNode):
 
     # -- inputs ---------------------------------------------------------------------------
     def _on_reference(self, raw: bytes) -> None:
-        self._ready.extend(self.join_control.offer('reference', raw))
+        if self.free:  # a backlog (after a stall or at a restart): only the newest counts
+            for msg in [raw, *take_queued(self._sub_reference)]:
+                for k0, frames in self.join_control.offer('reference', msg):
+                    self._ready.append((k0, frames))
+                    self._paced[k0] = self.pace.arrived(k0, time.monotonic())
+            while len(self._ready) > 1:  # too late: drive[k] is due before reference[k + 1]
+                self._ready.popleft()
+                self.counters['references_dropped'] += 1
+        else:
+            self._ready.extend(self.join_control.offer('reference', raw))
         self._control_ready()
 
     def _on_estimate(self, raw: bytes) -> None:
@@ -133,6 +176,10 @@ class ControllerNode(AvcNode):
         except FrameError as err:
             self.join_control.refuse('estimate', err)
             return
+        if self.free:
+            self._s_hat = est.taps
+            self._control_ready()
+            return
         self._ready.extend(self.join_control.offer('estimate', est))
         self._control_ready()
 
@@ -141,6 +188,9 @@ class ControllerNode(AvcNode):
 
     # -- core -----------------------------------------------------------------------------
     def _control_ready(self) -> None:
+        if self.free:
+            self._control_free()
+            return
         while self.peers_ready and self._ready and self._ready[0][0] == self._next_control:
             k0, frames = self._ready.popleft()
             s_hat = frames['estimate'].taps if self.use_estimate else None
@@ -149,9 +199,44 @@ class ControllerNode(AvcNode):
                                                   self._names))
             self._next_control = -1  # wait for update k
 
+    def _control_free(self) -> None:
+        """Free-running: control the queued reference frames (see the module docstring)."""
+        if not self.peers_ready or (self.use_estimate and self._s_hat is None):
+            return
+        while self._ready:
+            if self._awaiting is not None:
+                # a newer reference is here and the update is not: control it now (on time
+                # for the bridge) and do without that update (it normally comes within ~1 ms of
+                # its reference, a frame period before the next one)
+                self.core.skip_update()
+                self.counters['updates_lost'] += 1
+                self._awaiting = None
+            k0, frames = self._ready.popleft()
+            if self._last_controlled is not None and k0 != self._last_controlled + self.n:
+                self.core.restart_lines()
+                self.counters['line_restarts'] += 1
+            out = self.core.control(frames['reference'].data,
+                                    self._s_hat if self.use_estimate else None)
+            self.pub_control.publish(frame_to_cdr(np.hstack((out.y, out.q)), k0, self.fs,
+                                                  self._names))
+            self._awaiting = self._last_controlled = k0
+            self._adapt = self._paced.pop(k0, False)
+            for old in [k for k in self._paced if k < k0]:
+                del self._paced[old]
+            self.join_update.skip_to(k0)  # its error_w is the next update (forward only)
+
     def _update(self, done: list[tuple[int, dict[str, Any]]]) -> None:
         k = self.cfg.num_errors
         for k0, frames in done:
+            if self.free:
+                if k0 != self._awaiting:  # not the frame controlled last: its update is lost
+                    self.counters['updates_dropped'] += 1
+                    continue
+                self._awaiting = None
+                if not self._adapt:  # its reference came in a burst: its drive was not applied
+                    self.core.skip_update()
+                    self.counters['updates_unpaced'] += 1
+                    continue
             e_ws = frames['error_w'].data
             # contiguous copies of the slices: the matrix products of the core then sum in the
             # same order as in the in-process pipeline (bit-identical results)

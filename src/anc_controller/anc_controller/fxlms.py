@@ -382,6 +382,24 @@ class AdaptiveController:
         """The first ``taps`` lags of a regressor window (no copy when all of them)."""
         return win if taps == self._taps_x else win[:, :, :taps]
 
+    def skip_update(self) -> None:
+        """Free-running graphs: the errors of the frame last passed to :meth:`control` never
+        came (lost, or the identifier restarted). W and Q are not adapted for it; the signal
+        lines stay as they are (the next frame continues them)."""
+        self._x_win = None
+        self._pending_n = 0
+
+    def restart_lines(self) -> None:
+        """Free-running graphs: the references are not contiguous (a gap, a restarted plant
+        side). The delay lines restart from zero, as at the start of a run, so that no filter
+        output mixes two unrelated signal histories; W, Q and the gate / watchdog state are
+        kept (the same rig, the same paths: control resumes at once)."""
+        self.skip_update()
+        for line in (self._x_line, self._xf_line, self._y_line):
+            line.clear()
+        for ext in (self._xe, self._ye, self._fe):
+            ext[...] = 0.0
+
     @property
     def w_norm(self) -> float:
         """Frobenius norm of all control filters, ||W||."""

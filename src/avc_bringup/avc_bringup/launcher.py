@@ -317,6 +317,23 @@ def swap_plant(graph: Graph, plant: str = 'sim', backend: str | None = None) -> 
             node.parameters['watchdog_timeout_s'] = HARDWARE_WATCHDOG_S
 
 
+#: The nodes told ``free_running: true`` when the plant side is paced by a clock.
+FREE_RUNNING_NODES = ('controller_node', 'identifier_node', 'driver_node')
+
+
+def mark_free_running(graph: Graph) -> None:
+    """A graph whose plant side is free-running (the hardware bridge, or the plant node with
+    ``mode: free``): its controller, identifier and driver get ``free_running: true`` (their
+    joins resync after a gap or a restart, docs/ARCHITECTURE.md), unless set explicitly."""
+    plant = next((n for n in graph.nodes if n.name == 'plant'), None)
+    if plant is None or not (plant.executable == 'bridge_node'
+                             or plant.parameters.get('mode') == 'free'):
+        return
+    for node in graph.nodes:
+        if node.executable in FREE_RUNNING_NODES:
+            node.parameters.setdefault('free_running', True)
+
+
 #: The driver's watchdog timeout [s] of a graph swapped to hardware (see :func:`swap_plant`).
 HARDWARE_WATCHDOG_S = 0.2
 
@@ -359,6 +376,7 @@ def apply_overrides(graph: Graph, sets: Iterable[str] = (), duration: float | No
             raise GraphError(f'--duration must be >= 0 s, got {duration}')
         for spec in graph.run_enders:
             spec.parameters['duration_s'] = float(duration)
+    mark_free_running(graph)
 
 
 # -- commands ----------------------------------------------------------------------------------
@@ -453,7 +471,10 @@ class GraphHandle:
     """A running graph: one process per node."""
 
     def __init__(self, graph: Graph, processes: list[NodeProcess], log_dir: Path,
-                 domain_id: int) -> None:
+                 domain_id: int, env: Mapping[str, str] | None = None,
+                 prefixes: Mapping[str, Sequence[str]] | None = None) -> None:
+        self.env = dict(env or os.environ)  # the nodes' environment (for restart)
+        self.prefixes = {k: list(v) for k, v in (prefixes or {}).items()}
         self.graph = graph
         self.processes = {p.spec.name: p for p in processes}
         self.log_dir = log_dir
@@ -531,6 +552,18 @@ class GraphHandle:
         if self.killed:
             _fastdds_shm_clean()
 
+    def restart(self, name: str) -> NodeProcess:
+        """Start node ``name`` again with its command, prefix and environment (fault injection:
+        after it was killed); its log continues in the same file. The old process must have
+        ended. :meth:`poll` must not run meanwhile (the dead node would end the run)."""
+        old = self.processes[name]
+        if old.returncode is None:
+            raise GraphError(f'node {name!r} is still running')
+        popen = _spawn(self.prefixes.get(name, []) + old.cmd, old.log_path, self.env,
+                       mode='a')
+        self.processes[name] = NodeProcess(old.spec, old.cmd, old.log_path, popen)
+        return self.processes[name]
+
     def returncodes(self) -> dict[str, int | None]:
         """Exit status of each node (None: still running)."""
         return {name: p.returncode for name, p in self.processes.items()}
@@ -542,6 +575,16 @@ class GraphHandle:
         self.stop()
 
 
+def _spawn(cmd: list[str], log_path: Path, env: Mapping[str, str],
+           mode: str = 'w') -> subprocess.Popen:
+    """Start one node process, stdout and stderr to ``log_path`` (its command line first)."""
+    with open(log_path, mode) as log:
+        log.write('$ ' + ' '.join(cmd) + '\n')
+        log.flush()
+        return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log,
+                                stderr=subprocess.STDOUT, env=dict(env), start_new_session=True)
+
+
 def default_domain_id() -> int:
     """ROS_DOMAIN_ID from the environment, else one derived from the pid (0-101)."""
     env = os.environ.get('ROS_DOMAIN_ID', '')
@@ -551,7 +594,8 @@ def default_domain_id() -> int:
 def start_graph(description: str | Path | Mapping[str, Any] | Graph,
                 domain_id: int | None = None, log_dir: str | Path | None = None,
                 sets: Sequence[str] = (), duration: float | None = None,
-                env: Mapping[str, str] | None = None, runs: Sequence[str] = ()) -> GraphHandle:
+                env: Mapping[str, str] | None = None, runs: Sequence[str] = (),
+                prefixes: Mapping[str, Sequence[str]] | None = None) -> GraphHandle:
     """Start every node of a graph description as its own process.
 
     :param description: graph name, path, parsed mapping or :class:`Graph`.
@@ -561,6 +605,8 @@ def start_graph(description: str | Path | Mapping[str, Any] | Graph,
     :param duration: run length [s] of the run-ending nodes (``duration_s``).
     :param env: extra environment variables for the nodes.
     :param runs: ``field=value`` RunConfig fields (graphs with a run_config).
+    :param prefixes: node name -> command prefix, e.g. ``['ip', 'netns', 'exec', 'rig']`` to
+        run it in a network namespace (the fault tests' two hosts).
     :raises GraphError: before anything is started, for a bad description or executable.
     """
     graph = description if isinstance(description, Graph) else load_graph(description)
@@ -581,16 +627,11 @@ def start_graph(description: str | Path | Mapping[str, Any] | Graph,
                       'PYTHONUNBUFFERED': '1', 'RCUTILS_COLORIZED_OUTPUT': '0'})
     child_env.update(env or {})
     processes: list[NodeProcess] = []
-    handle = GraphHandle(graph, processes, log_dir, domain)
+    handle = GraphHandle(graph, processes, log_dir, domain, child_env, prefixes)
     try:
         for spec, cmd in commands:
             log_path = log_dir / f'{spec.name}.log'
-            with open(log_path, 'w') as log:
-                log.write('$ ' + ' '.join(cmd) + '\n')
-                log.flush()
-                popen = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log,
-                                         stderr=subprocess.STDOUT, env=child_env,
-                                         start_new_session=True)
+            popen = _spawn(handle.prefixes.get(spec.name, []) + cmd, log_path, child_env)
             processes.append(NodeProcess(spec, cmd, log_path, popen))
             handle.processes[spec.name] = processes[-1]
     except OSError as err:

@@ -46,6 +46,10 @@ class TapDelayLine:
         self._window = win = buf.take(self._index)
         return win
 
+    def clear(self) -> None:
+        """Forget the history: the next frame starts from zeros, as the first one did."""
+        self._buf[...] = 0.0
+
     def window(self) -> np.ndarray:
         """The (N, C, taps) window of the last pushed frame (empty before the first push)."""
         return self._window

@@ -11,8 +11,32 @@ join then expects ``first_sample + N``. Frames that do not fit are refused and c
 * ``stale``: a frame older than the next expected one (out of order, or too late: a paced
   consumer already moved on with :meth:`FrameJoin.take`);
 * ``gap``: a frame not on the grid ``start + k N``, or too far ahead to be buffered (the frames in
-  between are lost). With ``resync=True`` a far-ahead frame instead declares the missing frames
-  lost (each counted as a gap) and the join moves on; lock-step graphs keep the default (refuse).
+  between are lost).
+
+Resync (``resync=True``: free-running graphs only; lock-step keeps the default, refuse, and is
+unchanged). A free-running producer is paced by a clock that does not wait: after a stall, a
+lost frame, or a restarted producer (whose ``first_sample`` restarts at 0, or jumps ahead) the
+frames no longer meet the next expected one. The rule, relying on each input having one writer
+that delivers in order (reliable QoS):
+
+* every well-formed frame is buffered, far ahead or far behind alike, at most ``max_pending``
+  per input (the oldest *arrival* is evicted first and counted as a gap: it never completed);
+* a complete set at the next expected ``first_sample`` fires as usual;
+* otherwise a complete set *ahead* of it proves the frames in between lost (each input's earlier
+  frames arrived before its later ones): the join re-aligns on it, counts the frames between as
+  ``skipped`` and one ``resyncs``;
+* a complete set more than ``max_pending`` frames *behind* is a producer that restarted its
+  numbering: the join re-aligns on the oldest such set and counts one ``resyncs``. A frame only
+  a little behind is a late frame and still refused as ``stale``.
+
+``on_resync(expected, new, kind)`` ('ahead' or 'restart') lets the node re-align its own
+bookkeeping before the set fires. A node that learns of a restart from elsewhere (the driver,
+from the plant side's references: a far-behind control frame may just be a late one, replayed
+after a link came back) makes the join with ``restarts=False`` and calls :meth:`realign`.
+
+:class:`PaceMonitor` tells a free-running node whether a frame came paced by the device clock
+(one frame period after the one before it) or in a burst (a backlog replayed after a stall or a
+link outage: its drive was never applied, so its errors must not adapt a filter).
 
 Buffering is bounded: at most ``max_pending`` frames ahead of the next expected one per input.
 N is given or learned from the first accepted frame. The join never imports rclpy; nodes feed it
@@ -33,6 +57,8 @@ from avc_common.frames import RATE_RTOL, REASONS, Frame, FrameError, check_frame
 JoinCallback = Callable[[int, dict[str, Any]], None]
 #: Called with (input name, reason, message) for each refused frame.
 RefuseCallback = Callable[[str, str, str], None]
+#: Called with (next expected first_sample, first_sample re-aligned on, 'ahead' | 'restart').
+ResyncCallback = Callable[[int, int, str], None]
 
 
 @dataclass
@@ -58,19 +84,25 @@ class FrameJoin:
 
     def __init__(self, frame_size: int | None = None, fs: float | None = None, start: int = 0,
                  max_pending: int = 8, resync: bool = False, paced: bool = False,
+                 restarts: bool = True,
                  on_join: JoinCallback | None = None,
-                 on_refuse: RefuseCallback | None = None) -> None:
+                 on_refuse: RefuseCallback | None = None,
+                 on_resync: ResyncCallback | None = None) -> None:
         """Create an empty join.
 
         :param frame_size: N, or None to learn it from the first accepted frame.
         :param fs: sample rate [Hz] every frame input must have (None: per input, or any).
         :param start: first_sample of the first frame to join.
         :param max_pending: frames buffered ahead of the next expected one, per input (>= 1).
-        :param resync: on a frame too far ahead, skip the missing frames instead of refusing it.
+        :param resync: free-running: re-align on the newest complete set after a gap or a
+            producer's restart (module docstring) instead of refusing far frames.
+        :param restarts: with ``resync``: re-align on a far-behind complete set (a producer's
+            restart); False: only :meth:`realign` does (the node detects restarts itself).
         :param paced: never fire from :meth:`offer`; the consumer calls :meth:`take` on its own
             schedule (free-running plant, hardware bridge).
         :param on_join: callback for each complete set, in sequence order.
         :param on_refuse: callback for each refused frame (for a throttled log line).
+        :param on_resync: callback for each re-alignment (``resync=True`` only).
         """
         if frame_size is not None and frame_size < 1:
             raise ValueError(f'frame_size must be >= 1, got {frame_size}')
@@ -82,13 +114,16 @@ class FrameJoin:
         self.next_first_sample = start
         self.max_pending = max_pending
         self.resync = resync
+        self.restarts = restarts
         self.paced = paced
         self.on_join = on_join
         self.on_refuse = on_refuse
+        self.on_resync = on_resync
         self.inputs: dict[str, JoinInput] = {}
         self.refused: Counter[str] = Counter({reason: 0 for reason in REASONS})
         self.joined = 0
         self.skipped = 0
+        self.resyncs = 0
         self.last_refusal = ''
         self._last_joined: int | None = None
 
@@ -150,6 +185,17 @@ class FrameJoin:
         """Count a frame of input ``name`` that the caller decoded itself and found unfit."""
         self._refuse(name, err.reason, str(err))
 
+    def realign(self, first_sample: int) -> None:
+        """Restart at ``first_sample`` (the producers restarted their numbering there): forget
+        every buffered frame and expect it next, even if it is behind. Counted as a resync."""
+        for i in self.inputs.values():
+            i.pending.clear()
+        self.resyncs += 1
+        self.last_refusal = (f'resync (restart): expected first_sample {self.next_first_sample}'
+                             f', re-aligned on {first_sample}')
+        self.start = self.next_first_sample = first_sample
+        self._last_joined = None
+
     def skip_to(self, first_sample: int) -> None:
         """Forget everything before ``first_sample`` and expect it next."""
         self._drop_before(first_sample)
@@ -166,8 +212,9 @@ class FrameJoin:
         return sum(len(i.pending) for i in self.inputs.values())
 
     def status(self) -> dict[str, int]:
-        """Counters for diagnostics: joined, skipped, pending, refused/<reason>."""
-        out = {'joined': self.joined, 'skipped': self.skipped, 'pending': self.pending_count(),
+        """Counters for diagnostics: joined, skipped, resyncs, pending, refused/<reason>."""
+        out = {'joined': self.joined, 'skipped': self.skipped, 'resyncs': self.resyncs,
+               'pending': self.pending_count(),
                'next_first_sample': self.next_first_sample}
         out.update({f'refused/{r}': n for r, n in self.refused.items()})
         return out
@@ -195,31 +242,65 @@ class FrameJoin:
         nxt = self.next_first_sample
         if k == self._last_joined:
             raise FrameError('duplicate', f'a second frame with first_sample {k} (already joined)')
-        if k < nxt:
-            raise FrameError('stale', f'first_sample {k} is older than the next expected {nxt}')
         n = self.frame_size
+        far_behind = self.resync and n is not None and k < nxt - self.max_pending * n
+        if k < nxt and not far_behind:
+            raise FrameError('stale', f'first_sample {k} is older than the next expected {nxt}')
         if n is not None and (k - self.start) % n:
             raise FrameError('gap', f'first_sample {k} is off the frame grid {self.start} + k*{n}')
         if k in inp.pending:
             raise FrameError('duplicate', f'a second frame with first_sample {k}')
         ahead = (k - nxt) // n if n else 0
-        if ahead >= self.max_pending:
-            if not self.resync:
-                raise FrameError('gap', f'first_sample {k} is {ahead} frames ahead of the next '
-                                 f'expected {nxt} (frames lost in between?)')
-            new_next = k - (self.max_pending - 1) * n
-            lost = (new_next - nxt) // n
-            self.refused['gap'] += lost
-            self.skipped += lost
-            self.last_refusal = f'{inp.name}: skipped {lost} incomplete frame(s) before {new_next}'
-            self.skip_to(new_next)
+        if self.resync:
+            if len(inp.pending) >= self.max_pending:  # bounded: evict the oldest arrival
+                old = next(iter(inp.pending))
+                del inp.pending[old]
+                self._refuse(inp.name, 'gap', f'first_sample {old} evicted unjoined (no '
+                             'complete set for it)')
+        elif ahead >= self.max_pending:
+            raise FrameError('gap', f'first_sample {k} is {ahead} frames ahead of the next '
+                             f'expected {nxt} (frames lost in between?)')
         inp.pending[k] = frame
+
+    def _realign(self) -> bool:
+        """resync: re-align on a complete set that is not the next expected one (see the
+        module docstring); return whether it did."""
+        required = [i for i in self.inputs.values() if i.required]
+        if not required or self.frame_size is None:
+            return False
+        n, nxt = self.frame_size, self.next_first_sample
+        complete = set(required[0].pending).intersection(*(i.pending for i in required[1:]))
+        behind = sorted(k for k in complete if k < nxt - self.max_pending * n
+                        and self.restarts)
+        ahead = sorted(k for k in complete if k > nxt)
+        if behind:  # a restarted producer: its numbering went back
+            k, kind = behind[0], 'restart'
+        elif ahead:  # the frames before the oldest complete set are lost
+            k, kind = ahead[0], 'ahead'
+            self.skipped += (k - nxt) // n
+        else:
+            return False
+        self.resyncs += 1
+        self.last_refusal = f'resync ({kind}): expected first_sample {nxt}, re-aligned on {k}'
+        if self.on_resync is not None:
+            self.on_resync(nxt, k, kind)
+        # forget the frames before k and, after a restart, the old numbering's (>= nxt)
+        old_from = nxt if kind == 'restart' else math.inf
+        for i in self.inputs.values():
+            for key in [key for key in i.pending if key < k or key >= old_from]:
+                del i.pending[key]
+        self.start = k  # the grid follows the producer (a restart may change it)
+        self.next_first_sample = k
+        self._last_joined = None
+        return True
 
     def _fire(self) -> list[tuple[int, dict[str, Any]]]:
         done = []
         while True:
             k = self.next_first_sample
             found = self._pop_if_complete(k)
+            if found is None and self.resync and self._realign():
+                continue
             if found is None:
                 return done
             done.append((k, found))
@@ -255,3 +336,29 @@ class FrameJoin:
         self.last_refusal = f'{name}: {message}'
         if self.on_refuse is not None:
             self.on_refuse(name, reason, message)
+
+
+class PaceMonitor:
+    """Free-running: did the frames of one stream come paced by the device clock?
+
+    A frame is paced if it continues the one before it (``first_sample`` + N) and arrived at
+    least half a frame period after it. :meth:`arrived` is true once the last ``run`` frames
+    were all paced: the error of a frame depends on the drive of the frames before it (the I/O
+    delay, the path's length), and a frame of a burst (a replayed backlog) was never driven.
+    """
+
+    def __init__(self, frame_size: int, fs: float, run: int = 3) -> None:
+        """:param run: consecutive paced frames needed."""
+        self.n, self.period = frame_size, frame_size / fs
+        self.run = run
+        self._last: tuple[int, float] | None = None
+        self._count = 0
+
+    def arrived(self, first_sample: int, now: float) -> bool:
+        """Register a frame arriving at ``now`` [s, monotonic]; return whether it may adapt."""
+        last = self._last
+        paced = (last is not None and first_sample == last[0] + self.n
+                 and now - last[1] >= 0.5 * self.period)
+        self._count = self._count + 1 if paced else 0
+        self._last = (first_sample, now)
+        return self._count >= self.run

@@ -4,7 +4,8 @@
 
 * ``declare_config(config)``: ROS parameters from a config dataclass (:mod:`avc_common.params`);
 * ``make_join(...)``: a :class:`~avc_common.join.FrameJoin` whose refusals are logged
-  (throttled) and counted on ``/diagnostics``;
+  (throttled) and counted on ``/diagnostics``, and whose resyncs (free-running) are logged and
+  counted (``<join>/resyncs``);
 * ``/diagnostics``: one DiagnosticStatus per node, once per ``diagnostics_period`` of wall time,
   with the node's counters (processed frames, misses, ...) and every join's counters
   (``<join>/refused/<reason>``); level WARN once a frame was refused or missed; stamped with
@@ -119,7 +120,16 @@ class AvcNode(Node):
                 self.get_logger().warning(f'{name}: refused a frame on {inp!r} ({reason}): '
                                           f'{message}')
 
-        join = FrameJoin(on_refuse=refuse, **kwargs)
+        user_resync = kwargs.pop('on_resync', None)
+
+        def resync(expected: int, first_sample: int, kind: str) -> None:
+            # rare (a stall, a lost frame, a restarted peer): every one is logged
+            self.get_logger().warning(f'{name}: resync ({kind}): expected first_sample '
+                                      f'{expected}, re-aligned on {first_sample}')
+            if user_resync is not None:
+                user_resync(expected, first_sample, kind)
+
+        join = FrameJoin(on_refuse=refuse, on_resync=resync, **kwargs)
         self._joins[name] = join
         return join
 
@@ -296,6 +306,21 @@ def drain_subscriptions(subscriptions: Any, in_order: bool = False) -> int:
     for sub, msg, _ in taken:
         sub.callback(msg)
     return len(taken)
+
+
+def take_queued(sub: Any) -> list[Any]:
+    """Take every message still queued in one rclpy subscription (no callback is called);
+    a free-running consumer that fell behind uses it to skip to the newest frame."""
+    out = []
+    while True:
+        try:
+            with sub.handle:
+                got = sub.handle.take_message(sub.msg_type, sub.raw)
+        except InvalidHandle:
+            return out
+        if got is None:
+            return out
+        out.append(got[0])
 
 
 def _log_cpu(node: Node) -> None:

@@ -102,12 +102,45 @@ def test_bounded_buffer_refuses_far_ahead_frames() -> None:
 def test_resync_skips_lost_frames() -> None:
     j = make(max_pending=2, resync=True)
     j.offer('a', frame(0))                  # b's frame 0 is lost
-    j.offer('a', frame(5))
-    assert j.refused['gap'] == 4 and j.skipped == 4 and j.next_first_sample == 40
-    j.offer('b', frame(5, 2))
-    assert j.offer('a', frame(4)) == []     # b has no frame 4 yet
-    (k, _), = j.offer('b', frame(4, 2))[:1]
-    assert k == 40 and j.next_first_sample == 60
+    j.offer('a', frame(5))                  # buffered (a's frame 0 is still there)
+    assert j.refused_total == 0 and j.next_first_sample == 0
+    (k, _), = j.offer('b', frame(5, 2))     # complete ahead: frames 0..4 are lost
+    assert k == 50 and j.skipped == 5 and j.resyncs == 1 and j.next_first_sample == 60
+    assert j.pending_count() == 0
+    j.offer('a', frame(6))
+    assert [k for k, _ in j.offer('b', frame(6, 2))] == [60]
+    assert j.resyncs == 1
+
+
+def test_resync_follows_a_restarted_producer() -> None:
+    seen = []
+    j = make(max_pending=3, resync=True, on_resync=lambda *a: seen.append(a))
+    for k in range(20):
+        j.offer('a', frame(k))
+        j.offer('b', frame(k, 2))
+    assert j.next_first_sample == 200
+    j.offer('a', frame(19))                 # a late frame is still refused
+    assert j.refused['duplicate'] + j.refused['stale'] == 1
+    j.offer('a', frame(18))
+    assert j.refused['stale'] == 1
+    # both producers restart their numbering at 0
+    assert j.offer('a', frame(0)) == []
+    (k, _), = j.offer('b', frame(0, 2))
+    assert k == 0 and j.resyncs == 1 and seen == [(200, 0, 'restart')]
+    j.offer('b', frame(1, 2))
+    assert [k for k, _ in j.offer('a', frame(1))] == [10]
+    # a producer that jumps far ahead (continues from a device clock after a stall)
+    j.offer('a', frame(1000))
+    assert [k for k, _ in j.offer('b', frame(1000, 2))] == [10000]
+    assert j.resyncs == 2 and seen[-1] == (20, 10000, 'ahead')
+
+
+def test_resync_bounds_the_buffer_and_counts_evictions() -> None:
+    j = make(max_pending=2, resync=True)
+    for k in (0, 1, 2, 3):                   # b never sends: a's oldest arrivals are evicted
+        j.offer('a', frame(k))
+    assert j.pending_count() == 2 and j.refused['gap'] == 2
+    assert 'evicted' in j.last_refusal
 
 
 def test_take_for_paced_consumers() -> None:
@@ -142,3 +175,28 @@ def test_learns_frame_size_and_rate() -> None:
 def test_unknown_input_is_a_programming_error() -> None:
     with pytest.raises(KeyError, match='unknown join input'):
         make().offer('c', frame(0))
+
+
+def test_resync_restart_off_and_realign() -> None:
+    j = make(max_pending=2, resync=True, restarts=False)
+    for k in range(10):
+        j.offer('a', frame(k))
+        j.offer('b', frame(k, 2))
+    j.offer('a', frame(0))                  # far behind: buffered, never a restart by itself
+    assert j.offer('b', frame(0, 2)) == [] and j.resyncs == 0
+    j.realign(0)                            # the node saw the producers restart
+    j.offer('a', frame(0))
+    assert [k for k, _ in j.offer('b', frame(0, 2))] == [0] and j.resyncs == 1
+
+
+def test_pace_monitor() -> None:
+    from avc_common.join import PaceMonitor
+    pace = PaceMonitor(N, FS, run=3)       # period 1 ms
+    t = 0.0
+    got = []
+    for k in range(6):
+        got.append(pace.arrived(k * N, t))
+        t += 1e-3
+    assert got == [False, False, False, True, True, True]
+    assert not pace.arrived(6 * N, t - 0.9e-3)  # a burst
+    assert not pace.arrived(8 * N, t + 5e-3)    # a gap

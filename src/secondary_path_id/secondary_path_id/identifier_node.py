@@ -6,18 +6,29 @@ when ``plant/error`` [k] and ``anc/control`` [k] (for q) are both there, it upda
 probe it sent for frame k, then publishes ``spid/error_w`` [k] (3K channels: e_w, e_s, and the e
 they were formed from, so the controller needs no ``plant/error`` subscription), the
 estimate in force from frame k+1 (valid_from = (k+1) N) and ``spid/probe`` [k+1].
+
+Free-running (``free_running: true``; lock-step unchanged): the join resyncs (avc_common.join)
+after a gap or a restart of a peer. A set for which this node sent no probe (the first after a
+resync, or after this node restarted: its S-hat starts again from the initial estimate) is not
+used for identification (``probe_missing``: e cannot be split without the probe the driver
+added), nor is one whose error frame came in a burst rather than paced by the device clock
+(``updates_unpaced``, avc_common.join.PaceMonitor: a backlog replayed after a link outage, whose
+probe never reached the actuators); the estimate and the probe for the next frame are still
+published, so the chain (driver, controller) resumes with the frame after it.
 """
 
 from __future__ import annotations
 
 import sys
+import time
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from avc_common.config import param
-from avc_common.frames import frame_to_cdr, secondary_path_to_cdr
+from avc_common.frames import FrameError, decode_frame, frame_to_cdr, secondary_path_to_cdr
+from avc_common.join import PaceMonitor
 from avc_common.node_base import AvcNode, run_node
 from avc_common.qos import ESTIMATE_PUB, LOCKSTEP, LOCKSTEP_PUB
 from avc_interfaces.msg import SecondaryPath, SignalFrame
@@ -42,6 +53,9 @@ class IdentifierNodeConfig:
     match_timeout_s: float = param(30.0, 'wall time to wait for the peers before failing [s]',
                                    lo=0.1, hi=3600.0, read_only=True)
     monitor_decimation: int = param(10, 'frames per monitor/* sample', lo=1, hi=1_000_000)
+    free_running: bool = param(False, 'the plant side is paced by a clock (hardware bridge, '
+                               'plant mode free): the join resyncs after a gap or a restart',
+                               read_only=True)
 
 
 class IdentifierNode(AvcNode):
@@ -58,7 +72,10 @@ class IdentifierNode(AvcNode):
         self._names = {'probe': [f'v{i}' for i in range(j)],
                        'error_w': [f'{name}{i}' for name in ('e_w', 'e_s', 'e') for i in range(k)]}
         self._probes: dict[int, np.ndarray] = {}
-        self.join = self.make_join('update', frame_size=self.n, fs=self.fs)
+        self.pace = PaceMonitor(self.n, self.fs)  # free-running: may a frame adapt S-hat?
+        self._paced: dict[int, bool] = {}
+        self.free = cfg.free_running
+        self.join = self.make_join('update', frame_size=self.n, fs=self.fs, resync=self.free)
         self.join.add_input('error', k).add_input('control', j + k)
         self.declare_monitors('probe_gain', 's_hat_norm')
         self.pub_probe = self.create_publisher(SignalFrame, 'spid/probe', LOCKSTEP_PUB)
@@ -93,6 +110,17 @@ class IdentifierNode(AvcNode):
         self.pub_probe.publish(frame_to_cdr(v, k0, self.fs, self._names['probe']))
 
     def _on_error(self, raw: bytes) -> None:
+        if self.free:  # was the frame paced by the device clock (not a replayed backlog)?
+            try:
+                frame = decode_frame(raw, self.cfg.num_errors, self.fs, self.n)
+            except FrameError as err:
+                self.join.refuse('error', err)
+                return
+            self._paced[frame.first_sample] = self.pace.arrived(frame.first_sample,
+                                                                time.monotonic())
+            while len(self._paced) > 2 * self.join.max_pending:
+                del self._paced[next(iter(self._paced))]
+            raw = frame
         self._update(self.join.offer('error', raw))
 
     def _on_control(self, raw: bytes) -> None:
@@ -102,9 +130,22 @@ class IdentifierNode(AvcNode):
         j = self.cfg.num_actuators
         for k0, frames in done:
             v = self._probes.pop(k0, None)
+            unpaced = self.free and v is not None and not self._paced.pop(k0, False)
+            if unpaced or (v is None and self.free):  # resume with k0 + N
+                # (no probe: after a resync or a restart; unpaced: a replayed backlog, whose
+                # probe was never driven)
+                self.counters['probe_missing' if v is None else 'updates_unpaced'] += 1
+                self._probes.clear()  # (another numbering's, or lost frames')
+                nxt = k0 + self.n
+                self.pub_estimate.publish(secondary_path_to_cdr(self.core.s_hat, nxt, self.fs))
+                self._publish_probe(nxt)
+                continue
             if v is None:  # cannot happen in lock-step: the probe of k0 was sent by this node
                 self.finish(1, f'no probe was sent for frame {k0}')
                 return
+            if self.free:  # probes of frames that were skipped are never needed
+                for old in [key for key in self._probes if key < k0]:
+                    del self._probes[old]
             q = np.array(frames['control'].data[:, j:])  # contiguous, as the pipeline's q
             e = frames['error'].data
             out = self.core.update(e, v, q)
