@@ -441,8 +441,12 @@ def _graph_row(fault: str, r: dict[str, Any], kind: str) -> FaultRow:
         'control': f"output zero for good {_ms(t)} after the fault (bridge hold 50 ms, driver's "
                    f'watchdog 200 ms + ramp 50 ms), the watchdog fault cleared by itself after '
                    f'{RECOVER_FRAMES} frames of control on time',
-        'drive': f'no drive frames: the bridge held the last one 5 frames, then zeros '
-                 f'({_ms(t)}); the restarted driver joined the current frames at once',
+        'drive': (f'no drive frames: the bridge held the last one 5 frames, then zeros '
+                  f'({_ms(t)})' if t is not None else
+                  f"the bridge's device loop stalled {r['output_gap_max_s']:.1f} s in a publish "
+                  '(Fast DDS shared memory towards the killed reader, presumably): no output '
+                  'frame at all meanwhile') + '; the restarted driver joined the current frames '
+                 'at once',
         'probe': 'control never lost: the driver drove the control frames without a probe (W and '
                  'S-hat frozen meanwhile); the restarted identifier started from S-hat = 0',
         'device': 'the device loop stopped with the bridge; restarted, first_sample from 0 and '

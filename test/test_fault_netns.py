@@ -26,7 +26,7 @@ WHY_NOT = netns_available()
 
 
 @pytest.mark.skipif(bool(WHY_NOT), reason=f'network namespaces unavailable: {WHY_NOT}')
-@pytest.mark.timeout(90)
+@pytest.mark.timeout(120)
 def test_link_cut_between_rig_and_controller_hosts(ros_env, tmp_path, monkeypatch) -> None:
     monkeypatch.setenv('NUMBA_CACHE_DIR',
                        os.environ.get('NUMBA_CACHE_DIR', str(ROOT / '.numba_cache')))

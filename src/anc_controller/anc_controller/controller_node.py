@@ -23,17 +23,19 @@ Free-running (``free_running: true``, set by the launcher for the hardware bridg
 ``mode: free``; lock-step is unchanged): the joins resync (avc_common.join) and the controller
 does not wait for anything the clock does not wait for. It controls each reference frame with
 the newest estimate it has (not the one valid for that frame: after an identifier restart none
-would ever be); the update of a frame whose ``spid/error_w`` has not come when the next
-reference frame is there is lost (``updates_lost``: W is not adapted for it; waiting would make
-every later drive frame late for the bridge); references
-that do not continue the last controlled one (a gap, a restarted plant side) restart the
-filter lines from zero (``line_restarts``). Of a backlog of reference frames (a stall, or the
-queue of a restarted controller) only the newest is controlled (``references_dropped``): the
-drive of a frame is due at the bridge before the next frame's reference. W is kept: the rig
-and its paths are the same, so control resumes at once (a restarted controller starts from
-W = 0, as at any start). W adapts only on frames whose reference came paced by the device
-clock (avc_common.join.PaceMonitor; ``updates_unpaced`` otherwise): a backlog replayed after a
-link outage was never driven, its errors would push W the wrong way.
+would ever be; S-hat = 0 before the first, so W does not adapt; the estimate reader is volatile,
+``qos.ESTIMATE_FREE``, so that a restarted controller is not replayed the writer's history);
+the update of a frame whose ``spid/error_w`` has not come when the next reference frame is
+there is lost (``updates_lost``: W is not adapted for it; waiting would make every later drive
+frame late for the bridge); references that do not continue the last controlled one (a gap, a
+restarted plant side) restart the filter lines from zero (``line_restarts``). Of a backlog of
+reference frames (a stall, or the queue of a restarted controller) only the newest two are
+controlled (``references_dropped``): the drive of a frame is due at the bridge before the next
+frame's reference. W is kept: the rig and its paths are the same, so control resumes at once
+(a restarted controller starts from W = 0, as at any start). W adapts only on frames whose
+reference came paced by the device clock (avc_common.join.PaceMonitor; ``updates_unpaced``
+otherwise): a backlog replayed after a link outage was never driven, its errors would push W
+the wrong way.
 """
 
 from __future__ import annotations
@@ -52,7 +54,7 @@ from avc_common.config import ConfigError, param
 from avc_common.frames import FrameError, decode_secondary_path, frame_to_cdr
 from avc_common.join import PaceMonitor
 from avc_common.node_base import AvcNode, run_node, take_queued
-from avc_common.qos import ESTIMATE, LOCKSTEP, LOCKSTEP_PUB
+from avc_common.qos import ESTIMATE, ESTIMATE_FREE, LOCKSTEP, LOCKSTEP_PUB
 from avc_interfaces.msg import SecondaryPath, SignalFrame
 
 
@@ -140,7 +142,8 @@ class ControllerNode(AvcNode):
         # message is built; the same values, see frames.py)
         subs = {t: self.create_subscription(cls, t, cb, qos, raw=True) for t, cls, cb, qos in (
             ('plant/reference', SignalFrame, self._on_reference, LOCKSTEP),
-            ('spid/estimate', SecondaryPath, self._on_estimate, ESTIMATE),
+            ('spid/estimate', SecondaryPath, self._on_estimate,
+             ESTIMATE_FREE if self.free else ESTIMATE),
             ('spid/error_w', SignalFrame, self._on_error_w, LOCKSTEP))}
         # both sides of every match: a sample sent to a reader that has not matched its writer
         # yet is dropped and only repaired at the writer's next heartbeat (a stall of seconds)
@@ -162,7 +165,11 @@ class ControllerNode(AvcNode):
                 for k0, frames in self.join_control.offer('reference', msg):
                     self._ready.append((k0, frames))
                     self._paced[k0] = self.pace.arrived(k0, time.monotonic())
-            while len(self._ready) > 1:  # too late: drive[k] is due before reference[k + 1]
+            # older ones are too late (drive[k] is due at the bridge before reference[k + 1]);
+            # the one before the newest is kept: a reference delayed by a DDS repair (the first
+            # after a bridge restart) arrives with the next one, and the bridge's lock-step
+            # handshake waits for its drive
+            while len(self._ready) > 2:
                 self._ready.popleft()
                 self.counters['references_dropped'] += 1
         else:
@@ -201,8 +208,11 @@ class ControllerNode(AvcNode):
 
     def _control_free(self) -> None:
         """Free-running: control the queued reference frames (see the module docstring)."""
-        if not self.peers_ready or (self.use_estimate and self._s_hat is None):
+        if not self.peers_ready:
             return
+        if self.use_estimate and self._s_hat is None:  # none yet: S-hat = 0 (W does not adapt)
+            self._s_hat = np.zeros((self.cfg.num_errors, self.cfg.num_actuators,
+                                    self.cfg.s_hat_taps))
         while self._ready:
             if self._awaiting is not None:
                 # a newer reference is here and the update is not: control it now (on time

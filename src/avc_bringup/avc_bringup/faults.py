@@ -21,7 +21,10 @@ caller (:class:`FaultRig`) reads the file while the run goes on, injects the fau
   ramp: not driven by fresh control); 0 if the output never went to zero;
 * ``recovered_s``: wall time from the restart (or link restore) to the first of 10
   consecutive frames (0.1 s) attenuated by >= 20 dB (d^2 / e^2 per frame);
-* ``tap_gaps``: frames of ``plant/error`` the observer did not get (a clean stop loses none).
+* ``tap_gaps``: frames of ``plant/error`` the observer did not get (a clean stop loses none);
+* ``output_gap_max_s``: the longest silence of ``bridge/output`` after the fault: the bridge's
+  device loop blocked (seen once when the driver was SIGKILLed: a publish of the bridge stalled
+  for seconds, presumably Fast DDS's shared-memory transport towards the dead reader).
 """
 
 from __future__ import annotations
@@ -54,8 +57,10 @@ FS = 10_000.0
 PERIOD_S = N / FS
 #: The driver's ramp to zero (driver.yaml ramp_time_s).
 RAMP_S = 0.05
-#: driver.watchdog_recover_frames in the fault runs: the rig resumes by itself (0.2 s on time).
-RECOVER_FRAMES = 20
+#: driver.watchdog_recover_frames in the fault runs: the rig resumes by itself after 50 ms on
+#: time. Short on purpose: until the fault clears the drive is zero while the controller adapts
+#: W on that open loop (nothing tells it), which pushes W past its optimum.
+RECOVER_FRAMES = 5
 #: Attenuation that counts as "controlled again" [dB], over RECOVER_WINDOW frames.
 RECOVER_DB = 20.0
 RECOVER_WINDOW = 10
@@ -63,8 +68,9 @@ TOPICS = ('plant/error', 'plant/disturbance', 'bridge/output', 'actuator/drive')
 #: The rig's parameters for fault runs: until stopped, bridge/output on, the observer waited
 #: for (plant/error: the identifier and the tap; plant/disturbance: the tap).
 RIG_SETS = ('plant.duration_s=0', 'plant.publish_output=true', 'plant.error_subscribers=2',
-            'plant.disturbance_subscribers=1', 'plant.match_timeout_s=60',
-            f'driver.watchdog_recover_frames={RECOVER_FRAMES}')
+            'plant.disturbance_subscribers=1', f'driver.watchdog_recover_frames={RECOVER_FRAMES}',
+            # discovery on this shared machine took ~30 s in a few runs: wait longer
+            '*.match_timeout_s=60', 'plant.warmup_timeout_s=60')
 NODES = ('controller', 'identifier', 'driver', 'plant')
 #: Frames into the run before a fault: the driver's watchdog is armed after 100 drive frames
 #: (driver.watchdog_arm_frames), which follow the bridge's 50 handshake frames.
@@ -193,6 +199,8 @@ class FaultRig:
         """Start the observer, then the graph (the bridge waits for the observer)."""
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.log = TapLog(self.log_dir / 'tap.jsonl')
+        if 'FASTRTPS_DEFAULT_PROFILES_FILE' not in self.env:
+            self.env = {**self.env, **udp_only_env(self.log_dir)}
         env = dict(os.environ)
         env.update({'ROS_DOMAIN_ID': str(self.domain), 'PYTHONUNBUFFERED': '1',
                     'ROS_LOG_DIR': str(self.log_dir / 'ros')})
@@ -231,7 +239,7 @@ class FaultRig:
         errs = [r.k for r in self.log.topic('plant/error', since)][-frames:]
         return len(errs) == frames and all(att.get(k, -math.inf) >= RECOVER_DB for k in errs)
 
-    def converge(self, timeout: float = 50.0, min_frames: int = ARMED_FRAMES) -> float:
+    def converge(self, timeout: float = 70.0, min_frames: int = ARMED_FRAMES) -> float:
         """Wait for the loop to be controlled (start-up, handshake, convergence) and at least
         ``min_frames`` frames into the run (the driver's watchdog is armed)."""
         def done() -> bool:
@@ -313,12 +321,16 @@ def analyse(log: TapLog, t_fault: float, t_restore: float, t_end: float) -> dict
     zeros = [i for i, r in enumerate(after) if r.peak == 0.0]
     uncontrolled = zeros[-1] + 1 if zeros else 0
     final = [att[r.k] for r in errs_after[-RECOVER_WINDOW:] if r.k in att]
+    # the longest silence of bridge/output after the fault (a stalled device loop)
+    times = [r.t for r in out_rows if r.t > t_fault - PERIOD_S]
+    gap = max((b - a for a, b in itertools.pairwise(times)), default=0.0)
     return {'k_fault': k_fault, 'nonfinite_frames': nonfinite, 'time_to_safe_s': time_to_safe,
             'peak_after_safe': peak_after_safe, 'outage_output_frames': len(outage),
             'uncontrolled_frames': uncontrolled, 'recovered_s': recovered,
             'final_attenuation_db': min(final) if final else None,
             'tap_gaps': tap_gaps(rows, 'plant/error'),
-            'max_output_during_outage': max((r.peak or 0.0 for r in outage), default=0.0)}
+            'max_output_during_outage': max((r.peak or 0.0 for r in outage), default=0.0),
+            'output_gap_max_s': gap}
 
 
 def tap_gaps(rows: list[Row], topic: str) -> int:
@@ -388,6 +400,18 @@ UDP_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
 """
 
 
+def udp_only_env(directory: Path) -> dict[str, str]:
+    """Fast DDS over UDP only (a profile written to ``directory``). Used by every fault rig:
+    with the shared-memory transport a SIGKILLed participant left files that stalled the others
+    (a publish towards the dead reader blocked the bridge's device loop for 2.8 s once, and new
+    participants took 30-60 s to start in two later runs); across network namespaces it would
+    also bypass the link."""
+    profile = directory / 'fastdds_udp.xml'
+    profile.write_text(UDP_PROFILE)
+    return {'FASTRTPS_DEFAULT_PROFILES_FILE': str(profile),
+            'FASTDDS_DEFAULT_PROFILES_FILE': str(profile)}
+
+
 def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
     return subprocess.run(['ip', *args], capture_output=True, text=True, timeout=10,
                           check=check)
@@ -438,11 +462,7 @@ def link_cut(log_dir: Path, domain: int, cut_s: float = 1.5, recover_timeout: fl
     identifier) in two namespaces over a veth pair, UDP only; converge, cut the link for
     ``cut_s``, restore it; the figures."""
     log_dir.mkdir(parents=True, exist_ok=True)
-    profile = log_dir / 'fastdds_udp.xml'
-    profile.write_text(UDP_PROFILE)
-    env = {'FASTRTPS_DEFAULT_PROFILES_FILE': str(profile),
-           'FASTDDS_DEFAULT_PROFILES_FILE': str(profile),
-           'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}
+    env = {**udp_only_env(log_dir), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}
     with two_hosts(suffix) as (rig_ns, ctl_ns):
         pre = {name: ['ip', 'netns', 'exec', ns] for name, ns in (
             ('plant', rig_ns), ('driver', rig_ns), ('tap', rig_ns),
@@ -451,7 +471,7 @@ def link_cut(log_dir: Path, domain: int, cut_s: float = 1.5, recover_timeout: fl
         dev = VETH_RIG + suffix
         try:
             rig.start()
-            rig.converge(45.0)
+            rig.converge()
             time.sleep(0.3)
             _ip('-n', rig_ns, 'link', 'set', dev, 'down')
             t_fault = rig.mark('fault')

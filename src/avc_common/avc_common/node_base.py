@@ -331,7 +331,8 @@ def _log_cpu(node: Node) -> None:
         return
     cpu = time.process_time() - start
     print(f'{node.get_name()}: cpu time {cpu:.3f} s for {frames} frames since the peers matched, '
-          f'{cpu / frames * 1e3:.3f} ms per frame', file=sys.stderr, flush=True)
+          f'{cpu / frames * 1e3:.3f} ms per frame; counters {dict(node.counters)}',
+          file=sys.stderr, flush=True)
 
 
 def _start_profile() -> Any:

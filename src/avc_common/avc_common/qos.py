@@ -48,6 +48,13 @@ ESTIMATE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
+#: Free-running controller: the estimate reader is volatile. A restarted controller would
+#: otherwise get the writer's whole history (up to 1000 estimates of K J L_s doubles) before the
+#: live ones, seconds of replay; the identifier publishes a new estimate every frame anyway.
+ESTIMATE_FREE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                           reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.VOLATILE)
+
 ESTIMATE_PUB = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=LOCKSTEP_DEPTH,
                           reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -65,5 +72,6 @@ MONITOR = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 
 #: Profiles by name, for parameters such as ``frame_qos: 'lockstep' | 'sensor'``.
 PROFILES = {'lockstep': LOCKSTEP, 'lockstep_pub': LOCKSTEP_PUB, 'estimate': ESTIMATE,
+            'estimate_free': ESTIMATE_FREE,
             'estimate_pub': ESTIMATE_PUB, 'sensor': SENSOR, 'recorder': RECORDER,
             'monitor': MONITOR}
