@@ -445,9 +445,10 @@ def _graph_row(fault: str, r: dict[str, Any], kind: str) -> FaultRow:
     from avc_bringup.faults import RECOVER_FRAMES
     t, rec = r['time_to_safe_s'], r['recovered_s']
     safe = {
-        'control': f"output zero for good {_ms(t)} after the fault (bridge hold 50 ms, driver's "
-                   f'watchdog 200 ms + ramp 50 ms), the watchdog fault cleared by itself after '
-                   f'{RECOVER_FRAMES} frames of control on time',
+        'control': f'output zero for good {_ms(t)} after the fault (the bridge holds 50 ms, '
+                   "then zeros; the driver's watchdog trips at 200 ms and answers with zeros), "
+                   f'the watchdog fault cleared by itself after {RECOVER_FRAMES} frames of '
+                   'control on time',
         'drive': (f'no drive frames: the bridge held the last one 5 frames, then zeros '
                   f'({_ms(t)})' if t is not None else
                   f"the bridge's device loop stalled {r['output_gap_max_s']:.1f} s in a publish "
