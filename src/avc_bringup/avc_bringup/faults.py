@@ -396,6 +396,11 @@ UDP_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
       <useBuiltinTransports>false</useBuiltinTransports>
     </rtps>
   </participant>
+  <data_writer profile_name="avc_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod><sec>0</sec><nanosec>100000000</nanosec></heartbeatPeriod>
+    </times>
+  </data_writer>
 </profiles>
 """
 
@@ -405,7 +410,10 @@ def udp_only_env(directory: Path) -> dict[str, str]:
     with the shared-memory transport a SIGKILLed participant left files that stalled the others
     (a publish towards the dead reader blocked the bridge's device loop for 2.8 s once, and new
     participants took 30-60 s to start in two later runs); across network namespaces it would
-    also bypass the link."""
+    also bypass the link. The writers' heartbeat period is 0.1 s (Fast DDS: 3 s): samples lost
+    on a cut link are only repaired after the writer's next heartbeat, and a reliable reader
+    delivers nothing past the hole meanwhile (the link-cut recovery took 0.6-7 s, once more than
+    20 s, with the default)."""
     profile = directory / 'fastdds_udp.xml'
     profile.write_text(UDP_PROFILE)
     return {'FASTRTPS_DEFAULT_PROFILES_FILE': str(profile),
