@@ -27,12 +27,14 @@ core's guard zeroes it). State and counters are on /diagnostics.
 Free-running (``free_running: true``, set by the launcher for the hardware bridge or a plant in
 ``mode: free``; lock-step unchanged): the join resyncs after a gap or a restart
 (avc_common.join), a plant side whose numbering restarted is followed (its reference frames
-re-arm the watchdog), and the probe is not waited for: a control frame whose probe is not there
-(the identifier is dead or restarting) is driven without one (``probe_missing``), so the
-identifier's death does not stop control. ``watchdog_recover_frames`` > 0 clears a watchdog
-fault by itself once control has been back on time for that many consecutive reference frames
-(an unattended rig that must resume after a restart or a link loss); 0 (default) latches it
-until ``~/reset``.
+re-arm the watchdog), and the probe is waited for only while the identifier is alive: once two
+control frames wait without their probe (the identifier is dead or restarting) they are driven
+without one (``probe_missing``) until a probe comes again, so the identifier's death does not
+stop control (a probe merely later than its control frame is still applied: the identifier
+assumes every probe it sent reached the actuators). ``watchdog_recover_frames`` > 0 clears a
+watchdog fault by itself once control has been back on time for that many consecutive
+reference frames (an unattended rig that must resume after a restart or a link loss); 0
+(default) latches it until ``~/reset``.
 """
 
 from __future__ import annotations
@@ -115,7 +117,7 @@ class DriverNode(AvcNode, LifecycleNode):
         self.join = self.make_join('drive', frame_size=self.n, fs=self.fs, resync=self.free,
                                    restarts=not self._watch_refs, on_resync=self._on_resync)
         self.join.add_input('control', self.j + cfg.num_errors).add_input(
-            'probe', self.j, required=not self.free)
+            'probe', self.j)  # required; free-running: dropped while the identifier is gone
         self.declare_monitors('clipped_samples')
         self.pub_drive = self.create_publisher(SignalFrame, 'actuator/drive', LOCKSTEP_PUB)
         self.pub_current = (self.create_publisher(SignalFrame, 'actuator/current', LOCKSTEP_PUB)
@@ -266,10 +268,28 @@ class DriverNode(AvcNode, LifecycleNode):
             # guard zeroes the frame and counts it
             self._nonfinite[frame.first_sample] = np.array(frame.data[:, :self.j])
             frame = replace(frame, data=np.zeros_like(frame.data))
-        self._drive(self.join.offer('control', frame))
+        done = self.join.offer('control', frame)
+        self._drive(done or self._probe_gone())
 
     def _on_probe(self, raw: bytes) -> None:
-        self._drive(self.join.offer('probe', raw))
+        done = self.join.offer('probe', raw)
+        if self.free and not self.join.inputs['probe'].required:
+            done += self.join.set_required('probe', True)  # the identifier is back
+        self._drive(done)
+
+    def _probe_gone(self) -> list[tuple[int, dict[str, Any]]]:
+        """Free-running: the control frames waiting for their probe, once two are waiting.
+
+        The identifier sends probe[k] before the controller can send control[k] (it comes from
+        the same error frame, one hop earlier), so the probe is waited for; two control frames
+        without one mean the identifier is dead or restarting: drive without it from then on
+        (until a probe comes again) rather than leave the actuators without drive frames.
+        """
+        if not self.free or not self.join.inputs['probe'].required:
+            return []
+        if self.join.pending('control') < 2:
+            return []
+        return self.join.set_required('probe', False)
 
     def _drive(self, done: list[tuple[int, dict[str, Any]]]) -> None:
         self._pending.extend(done)

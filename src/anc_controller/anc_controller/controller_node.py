@@ -27,7 +27,12 @@ would ever be; S-hat = 0 before the first, so W does not adapt; the estimate rea
 ``qos.ESTIMATE_FREE``, so that a restarted controller is not replayed the writer's history);
 the update of a frame whose ``spid/error_w`` has not come when the next reference frame is
 there is lost (``updates_lost``: W is not adapted for it; waiting would make every later drive
-frame late for the bridge); references that do not continue the last controlled one (a gap, a
+frame late for the bridge, which publishes reference[k] with error[k]). A source that
+publishes reference[k+1] with error[k] instead (the plant node in ``mode: free``: it steps
+frame k on its tick, then gives the graph a whole period for drive[k+1]) always has the next
+reference first; once an update is seen to trail its next reference that way
+(``updates_trail``), the controller waits for it while only one newer reference is queued, and
+gives it up at the second; references that do not continue the last controlled one (a gap, a
 restarted plant side) restart the filter lines from zero (``line_restarts``). Of a backlog of
 reference frames (a stall, or the queue of a restarted controller) only the newest two are
 controlled (``references_dropped``): the drive of a frame is due at the bridge before the next
@@ -51,7 +56,7 @@ import yaml
 
 from anc_controller.fxlms import AdaptiveController, ControllerConfig
 from avc_common.config import ConfigError, param
-from avc_common.frames import FrameError, decode_secondary_path, frame_to_cdr
+from avc_common.frames import FrameError, decode_frame, decode_secondary_path, frame_to_cdr
 from avc_common.join import PaceMonitor
 from avc_common.node_base import AvcNode, run_node, take_queued
 from avc_common.qos import ESTIMATE, ESTIMATE_FREE, LOCKSTEP, LOCKSTEP_PUB
@@ -132,6 +137,8 @@ class ControllerNode(AvcNode):
         self._next_control = 0  # first_sample of the next frame allowed to be controlled
         self._s_hat: np.ndarray | None = None  # free-running: the newest estimate
         self._awaiting: int | None = None  # free-running: frame controlled, update not yet done
+        self._skipped: int | None = None  # free-running: the last frame whose update was given up
+        self._updates_trail = False  # free-running: updates come after the next reference
         self._last_controlled: int | None = None
         self.pace = PaceMonitor(self.n, self.fs)  # free-running: may a frame adapt W?
         self._paced: dict[int, bool] = {}
@@ -191,6 +198,16 @@ class ControllerNode(AvcNode):
         self._control_ready()
 
     def _on_error_w(self, raw: bytes) -> None:
+        if self.free and self._skipped is not None:
+            try:
+                frame = decode_frame(raw)
+            except FrameError as err:
+                self.join_update.refuse('error_w', err)
+                return
+            if frame.first_sample == self._skipped:  # it came, just after the next reference
+                self._updates_trail = True
+            self._update(self.join_update.offer('error_w', frame))
+            return
         self._update(self.join_update.offer('error_w', raw))
 
     # -- core -----------------------------------------------------------------------------
@@ -215,12 +232,14 @@ class ControllerNode(AvcNode):
                                     self.cfg.s_hat_taps))
         while self._ready:
             if self._awaiting is not None:
+                if self._updates_trail and len(self._ready) < 2:
+                    return  # this source sends the next reference first: the update is near
                 # a newer reference is here and the update is not: control it now (on time
                 # for the bridge) and do without that update (it normally comes within ~1 ms of
                 # its reference, a frame period before the next one)
                 self.core.skip_update()
                 self.counters['updates_lost'] += 1
-                self._awaiting = None
+                self._skipped, self._awaiting = self._awaiting, None
             k0, frames = self._ready.popleft()
             if self._last_controlled is not None and k0 != self._last_controlled + self.n:
                 self.core.restart_lines()
