@@ -60,6 +60,9 @@ from avc_interfaces.msg import SignalFrame
 
 #: Wall-clock period of the watchdog check [s].
 WATCHDOG_PERIOD_S = 0.005
+#: Free-running: the longest a control frame waits for its probe [s] before it is driven
+#: without one (the probe normally comes first: it leaves the identifier one hop earlier).
+PROBE_WAIT_S = 0.005
 
 
 @dataclass
@@ -141,6 +144,9 @@ class DriverNode(AvcNode, LifecycleNode):
             self.create_subscription(SignalFrame, 'plant/reference', self._on_reference,
                                      LOCKSTEP)
             self.create_timer(WATCHDOG_PERIOD_S, self._check_watchdog, clock=self._steady)
+        self._probe_wait_since: float | None = None  # free-running: a control frame waits
+        if self.free:
+            self.create_timer(PROBE_WAIT_S / 2, self._probe_timeout, clock=self._steady)
         self.wait_for_peers({'actuator/drive subscribers': (self.pub_drive.get_subscription_count,
                                                             cfg.drive_subscribers),
                              # both sides of every match (see the controller node)
@@ -269,12 +275,16 @@ class DriverNode(AvcNode, LifecycleNode):
             self._nonfinite[frame.first_sample] = np.array(frame.data[:, :self.j])
             frame = replace(frame, data=np.zeros_like(frame.data))
         done = self.join.offer('control', frame)
+        if not done and self.free and self._probe_wait_since is None:
+            self._probe_wait_since = time.monotonic()
         self._drive(done or self._probe_gone())
 
     def _on_probe(self, raw: bytes) -> None:
         done = self.join.offer('probe', raw)
         if self.free and not self.join.inputs['probe'].required:
             done += self.join.set_required('probe', True)  # the identifier is back
+        if done:
+            self._probe_wait_since = None
         self._drive(done)
 
     def _probe_gone(self) -> list[tuple[int, dict[str, Any]]]:
@@ -289,7 +299,18 @@ class DriverNode(AvcNode, LifecycleNode):
             return []
         if self.join.pending('control') < 2:
             return []
+        self._probe_wait_since = None
         return self.join.set_required('probe', False)
+
+    def _probe_timeout(self) -> None:
+        """Free-running: a control frame that waited :data:`PROBE_WAIT_S` for its probe is
+        driven without one (a single frame can be outstanding: the bridge's start handshake)."""
+        since = self._probe_wait_since
+        if since is None or time.monotonic() - since < PROBE_WAIT_S:
+            return
+        self._probe_wait_since = None
+        if self.join.inputs['probe'].required and self.join.pending('control'):
+            self._drive(self.join.set_required('probe', False))
 
     def _drive(self, done: list[tuple[int, dict[str, Any]]]) -> None:
         self._pending.extend(done)
