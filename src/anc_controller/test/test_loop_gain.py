@@ -12,7 +12,7 @@ from scipy.signal import lfilter
 
 from anc_controller.fxlms import AdaptiveController, ControllerConfig, LoopGainTracker
 from avc_bringup.pipeline import RunConfig, run
-from avc_bringup.reference_loop import LoopParams, run_loop
+from avc_bringup.reference_loop import loop_params_of, run_loop
 from avc_common import kernels
 from gear_plant_sim.fir_benchmark import P_EQ18, S_EQ18
 
@@ -94,20 +94,6 @@ def test_compiled_form_equals_numpy_form(monkeypatch) -> None:
     np.testing.assert_allclose(fast.y, slow.y, rtol=0, atol=1e-8 * scale)
 
 
-def loop_params(cfg: RunConfig) -> LoopParams:
-    """LoopParams with every field taken, by name, from the run's core configurations."""
-    sources = (cfg.controller_config(), cfg.identifier_config(), cfg)
-    values = {}
-    for f in dataclasses.fields(LoopParams):
-        for src in sources:
-            if hasattr(src, f.name):
-                values[f.name] = getattr(src, f.name)
-                break
-    values['method'] = 'modified'
-    values['taps'] = cfg.taps
-    return LoopParams(**values)
-
-
 def test_block_core_at_n1_equals_the_per_sample_loop() -> None:
     samples = 3000
     cfg = fir_change(1, 'sign-flip', samples, 0.15)
@@ -117,7 +103,7 @@ def test_block_core_at_n1_equals_the_per_sample_loop() -> None:
     probe = np.random.default_rng(4).standard_normal((samples, 1))
     res = run(cfg, reference=x, disturbance=d, probe_source=probe, progress=False)
     s_true = S_EQ18.reshape(1, 1, -1)
-    ref = run_loop(loop_params(cfg), x, d, s_true, probe, s_after=-s_true,
+    ref = run_loop(loop_params_of(cfg), x, d, s_true, probe, s_after=-s_true,
                    change_at=cfg.change_sample)
     assert res.loop_gain_events, 'the tracker should act in this case'
     assert [k for k, _ in res.loop_gain_events] == [k for k, _ in ref['gain_events']]

@@ -11,7 +11,9 @@ plant model is shared with the cores. Sign convention e = d + S * (y + v') (Eqs.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -59,6 +61,26 @@ class LoopParams:
     watchdog_memory: float = 10000.0
     watchdog_backoff: float = 0.5
     watchdog_mu_floor: float = 0.125
+
+
+#: Pipeline method -> the per-sample loop's method.
+LOOP_METHODS = {'modified': 'modified', 'modified-plain': 'modified', 'eriksson': 'eriksson',
+                'fxlms-true-s': 'fxlms'}
+
+
+def loop_params_of(run: Any) -> LoopParams:
+    """The LoopParams of a pipeline RunConfig: every field taken, by name, from the run's
+    controller and identifier configurations (then the run itself)."""
+    sources = (run.controller_config(), run.identifier_config(), run)
+    values = {}
+    for f in dataclasses.fields(LoopParams):
+        for src in sources:
+            if hasattr(src, f.name):
+                values[f.name] = getattr(src, f.name)
+                break
+    values['method'] = LOOP_METHODS[run.method]
+    values['taps'] = run.taps
+    return LoopParams(**values)
 
 
 def run_loop(p: LoopParams, x: np.ndarray, d: np.ndarray, s_true: np.ndarray,

@@ -7,26 +7,10 @@ import pytest
 from scipy.signal import lfilter
 
 from avc_bringup.pipeline import RunConfig, run
-from avc_bringup.reference_loop import LoopParams, run_loop
+from avc_bringup.reference_loop import loop_params_of, run_loop
 from gear_plant_sim.fir_benchmark import P_EQ18, S_EQ18
 
 FS = 10_000.0
-
-
-def loop_params(cfg: RunConfig) -> LoopParams:
-    """LoopParams with every field taken, by name, from the run's core configurations."""
-    method = {'modified': 'modified', 'modified-plain': 'modified', 'eriksson': 'eriksson',
-              'fxlms-true-s': 'fxlms'}
-    sources = (cfg.controller_config(), cfg.identifier_config(), cfg)
-    values = {}
-    for f in dataclasses.fields(LoopParams):
-        for src in sources:
-            if hasattr(src, f.name):
-                values[f.name] = getattr(src, f.name)
-                break
-    values['method'] = method[cfg.method]
-    values['taps'] = cfg.taps
-    return LoopParams(**values)
 
 
 def injected_signals(samples: int, seed: int):
@@ -57,7 +41,7 @@ def test_block_cores_at_n1_equal_the_per_sample_algorithm(method, options, sampl
     s_true = S_EQ18.reshape(1, 1, -1)
     s_fixed = np.zeros((1, 1, cfg.taps))
     s_fixed[..., :5] = s_true
-    ref = run_loop(loop_params(cfg), x, d, s_true, probe, s_fixed=s_fixed)
+    ref = run_loop(loop_params_of(cfg), x, d, s_true, probe, s_fixed=s_fixed)
     scale = np.max(np.abs(d))
     np.testing.assert_allclose(res.e, ref['e'], rtol=0, atol=1e-9 * scale)
     np.testing.assert_allclose(res.y, ref['y'], rtol=0, atol=1e-9 * scale)
