@@ -45,7 +45,7 @@ from actuator_driver.bridge import ChannelIo, ChannelMap, parse_list
 from actuator_driver.drive import GmaConfig, GmaModel
 from avc_common.config import ConfigError, param
 from avc_common.frames import encode_frame, stamp
-from avc_common.node_base import AvcNode, plant_side_peers, run_node
+from avc_common.node_base import AvcNode, PlantSidePeerCounts, plant_side_peers, run_node
 from avc_common.qos import CLOCK, LOCKSTEP, LOCKSTEP_PUB
 from avc_interfaces.msg import SignalFrame
 
@@ -54,7 +54,7 @@ FIR_OPTIONS = ('tone_hz', 'amplitude', 'ref_noise_std', 'meas_noise_std')
 
 
 @dataclass
-class BridgeNodeConfig:
+class BridgeNodeConfig(PlantSidePeerCounts):
     """Parameters of the hardware bridge node."""
 
     backend: str = param('loopback', 'DAQ backend', choices=BACKENDS, read_only=True)
@@ -117,14 +117,6 @@ class BridgeNodeConfig:
                                  'the device loop [s]', lo=0.0, hi=60.0, read_only=True)
     ack_timeout_s: float = param(0.5, 'at the end: wait for the last frames to be acknowledged '
                                  '[s]', lo=0.0, hi=60.0, read_only=True)
-    reference_subscribers: int = param(1, 'subscribers of plant/reference to wait for', lo=0,
-                                       hi=100, read_only=True)
-    error_subscribers: int = param(1, 'subscribers of plant/error to wait for', lo=0, hi=100,
-                                   read_only=True)
-    drive_publishers: int = param(1, 'publishers of actuator/drive to wait for', lo=0, hi=100,
-                                  read_only=True)
-    disturbance_subscribers: int = param(0, 'subscribers of plant/disturbance to wait for', lo=0,
-                                         hi=100, read_only=True)
     frame_id: str = param('hardware', 'header.frame_id of the published frames', read_only=True)
     monitor_decimation: int = param(10, 'frames per monitor/* sample', lo=1, hi=1_000_000)
 

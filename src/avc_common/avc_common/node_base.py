@@ -31,6 +31,7 @@ import sys
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import rclpy
@@ -41,7 +42,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from std_msgs.msg import Float64
 
-from avc_common.config import ConfigError
+from avc_common.config import ConfigError, param
 from avc_common.join import FrameJoin
 from avc_common.params import ConfigParameters
 from avc_common.qos import MONITOR
@@ -255,6 +256,21 @@ class AvcNode(Node):
             self.exit_code = code
             self.publish_diagnostics()
             self.finished.set_result(code)
+
+
+@dataclass
+class PlantSidePeerCounts:
+    """The peer counts of a plant-side node (the plant node, the hardware bridge): base of their
+    config dataclasses, read by :func:`plant_side_peers`."""
+
+    reference_subscribers: int = param(1, 'subscribers of plant/reference to wait for', lo=0,
+                                       hi=100, read_only=True)
+    error_subscribers: int = param(1, 'subscribers of plant/error to wait for', lo=0, hi=100,
+                                   read_only=True)
+    drive_publishers: int = param(1, 'publishers of actuator/drive to wait for', lo=0, hi=100,
+                                  read_only=True)
+    disturbance_subscribers: int = param(0, 'subscribers of plant/disturbance to wait for (a tap '
+                                         'or a recorder)', lo=0, hi=100, read_only=True)
 
 
 def plant_side_peers(pub_ref: Any, pub_err: Any, pub_dist: Any, sub_drive: Any,

@@ -50,7 +50,7 @@ from avc_common.frames import (
     frame_to_cdr,
     secondary_path_to_cdr,
 )
-from avc_common.node_base import AvcNode, plant_side_peers, run_node
+from avc_common.node_base import AvcNode, PlantSidePeerCounts, plant_side_peers, run_node
 from avc_common.qos import CLOCK, ESTIMATE, LOCKSTEP, LOCKSTEP_PUB
 from avc_interfaces.msg import SecondaryPath, SignalFrame
 from gear_plant_sim.factory import PLANTS, make_plant
@@ -68,7 +68,7 @@ FIR_OPTIONS = ('tone_hz', 'amplitude', 'ref_noise_std', 'meas_noise_std')
 
 
 @dataclass
-class PlantNodeConfig:
+class PlantNodeConfig(PlantSidePeerCounts):
     """Parameters of the plant node."""
 
     plant: str = param('fir-benchmark', 'plant core', choices=PLANTS, read_only=True)
@@ -109,14 +109,6 @@ class PlantNodeConfig:
     stall_timeout_s: float = param(30.0, 'lock-step: wall time without a drive frame after which '
                                    'the run fails with the join status (0: wait forever) [s]',
                                    lo=0.0, hi=3600.0, read_only=True)
-    reference_subscribers: int = param(1, 'subscribers of plant/reference to wait for', lo=0,
-                                       hi=100, read_only=True)
-    error_subscribers: int = param(1, 'subscribers of plant/error to wait for', lo=0, hi=100,
-                                   read_only=True)
-    drive_publishers: int = param(1, 'publishers of actuator/drive to wait for', lo=0, hi=100,
-                                  read_only=True)
-    disturbance_subscribers: int = param(0, 'subscribers of plant/disturbance to wait for (a tap '
-                                         'or a recorder)', lo=0, hi=100, read_only=True)
     frame_id: str = param('plant', 'header.frame_id of the published frames', read_only=True)
     publish_states: bool = param(False, 'also publish plant/states every frame: the internal '
                                  'states of a plant that has them (gearbox: mesh force, contact '
