@@ -27,14 +27,12 @@ core's guard zeroes it). State and counters are on /diagnostics.
 Free-running (``free_running: true``, set by the launcher for the hardware bridge or a plant in
 ``mode: free``; lock-step unchanged): the join resyncs after a gap or a restart
 (avc_common.join), a plant side whose numbering restarted is followed (its reference frames
-re-arm the watchdog), and the probe is waited for only while the identifier is alive: once two
-control frames wait without their probe (the identifier is dead or restarting) they are driven
-without one (``probe_missing``) until a probe comes again, so the identifier's death does not
-stop control (a probe merely later than its control frame is still applied: the identifier
-assumes every probe it sent reached the actuators). ``watchdog_recover_frames`` > 0 clears a
-watchdog fault by itself once control has been back on time for that many consecutive
-reference frames (an unattended rig that must resume after a restart or a link loss); 0
-(default) latches it until ``~/reset``.
+re-arm the watchdog), and the probe is not waited for: a control frame whose probe is not there
+(the identifier is dead or restarting) is driven without one (``probe_missing``), so the
+identifier's death does not stop control. ``watchdog_recover_frames`` > 0 clears a watchdog
+fault by itself once control has been back on time for that many consecutive reference frames
+(an unattended rig that must resume after a restart or a link loss); 0 (default) latches it
+until ``~/reset``.
 """
 
 from __future__ import annotations
@@ -60,9 +58,6 @@ from avc_interfaces.msg import SignalFrame
 
 #: Wall-clock period of the watchdog check [s].
 WATCHDOG_PERIOD_S = 0.005
-#: Free-running: the longest a control frame waits for its probe [s] before it is driven
-#: without one (the probe normally comes first: it leaves the identifier one hop earlier).
-PROBE_WAIT_S = 0.005
 
 
 @dataclass
@@ -120,7 +115,7 @@ class DriverNode(AvcNode, LifecycleNode):
         self.join = self.make_join('drive', frame_size=self.n, fs=self.fs, resync=self.free,
                                    restarts=not self._watch_refs, on_resync=self._on_resync)
         self.join.add_input('control', self.j + cfg.num_errors).add_input(
-            'probe', self.j)  # required; free-running: dropped while the identifier is gone
+            'probe', self.j, required=not self.free)
         self.declare_monitors('clipped_samples')
         self.pub_drive = self.create_publisher(SignalFrame, 'actuator/drive', LOCKSTEP_PUB)
         self.pub_current = (self.create_publisher(SignalFrame, 'actuator/current', LOCKSTEP_PUB)
@@ -144,9 +139,6 @@ class DriverNode(AvcNode, LifecycleNode):
             self.create_subscription(SignalFrame, 'plant/reference', self._on_reference,
                                      LOCKSTEP)
             self.create_timer(WATCHDOG_PERIOD_S, self._check_watchdog, clock=self._steady)
-        self._probe_wait_since: float | None = None  # free-running: a control frame waits
-        if self.free:
-            self.create_timer(PROBE_WAIT_S / 2, self._probe_timeout, clock=self._steady)
         self.wait_for_peers({'actuator/drive subscribers': (self.pub_drive.get_subscription_count,
                                                             cfg.drive_subscribers),
                              # both sides of every match (see the controller node)
@@ -274,43 +266,10 @@ class DriverNode(AvcNode, LifecycleNode):
             # guard zeroes the frame and counts it
             self._nonfinite[frame.first_sample] = np.array(frame.data[:, :self.j])
             frame = replace(frame, data=np.zeros_like(frame.data))
-        done = self.join.offer('control', frame)
-        if not done and self.free and self._probe_wait_since is None:
-            self._probe_wait_since = time.monotonic()
-        self._drive(done or self._probe_gone())
+        self._drive(self.join.offer('control', frame))
 
     def _on_probe(self, raw: bytes) -> None:
-        done = self.join.offer('probe', raw)
-        if self.free and not self.join.inputs['probe'].required:
-            done += self.join.set_required('probe', True)  # the identifier is back
-        if done:
-            self._probe_wait_since = None
-        self._drive(done)
-
-    def _probe_gone(self) -> list[tuple[int, dict[str, Any]]]:
-        """Free-running: the control frames waiting for their probe, once two are waiting.
-
-        The identifier sends probe[k] before the controller can send control[k] (it comes from
-        the same error frame, one hop earlier), so the probe is waited for; two control frames
-        without one mean the identifier is dead or restarting: drive without it from then on
-        (until a probe comes again) rather than leave the actuators without drive frames.
-        """
-        if not self.free or not self.join.inputs['probe'].required:
-            return []
-        if self.join.pending('control') < 2:
-            return []
-        self._probe_wait_since = None
-        return self.join.set_required('probe', False)
-
-    def _probe_timeout(self) -> None:
-        """Free-running: a control frame that waited :data:`PROBE_WAIT_S` for its probe is
-        driven without one (a single frame can be outstanding: the bridge's start handshake)."""
-        since = self._probe_wait_since
-        if since is None or time.monotonic() - since < PROBE_WAIT_S:
-            return
-        self._probe_wait_since = None
-        if self.join.inputs['probe'].required and self.join.pending('control'):
-            self._drive(self.join.set_required('probe', False))
+        self._drive(self.join.offer('probe', raw))
 
     def _drive(self, done: list[tuple[int, dict[str, Any]]]) -> None:
         self._pending.extend(done)

@@ -162,16 +162,6 @@ class FrameJoin:
             return []
         return [] if self.paced else self._fire()
 
-    def set_required(self, name: str, required: bool) -> list[tuple[int, dict[str, Any]]]:
-        """Make input ``name`` required or optional; return the sets that are complete now
-        (an input made optional no longer holds back the frames waiting for it)."""
-        self.inputs[name].required = required
-        return [] if self.paced else self._fire()
-
-    def pending(self, name: str) -> int:
-        """Frames held for input ``name``."""
-        return len(self.inputs[name].pending)
-
     def take(self, first_sample: int) -> dict[str, Any] | None:
         """Paced consumers: take the set for ``first_sample`` now, complete or not.
 

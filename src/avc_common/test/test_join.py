@@ -201,15 +201,3 @@ def test_pace_monitor() -> None:
     assert not pace.arrived(6 * N, t - 0.9e-3)  # a burst
     assert not pace.arrived(8 * N, t + 5e-3)    # a gap
 
-
-def test_an_input_made_optional_releases_the_frames_waiting_for_it() -> None:
-    n = 10
-    j = FrameJoin(frame_size=n, fs=FS).add_input('control', 1).add_input('probe', 1)
-    assert j.offer('control', encode_frame(np.zeros((n, 1)), 0, FS)) == []
-    assert j.offer('control', encode_frame(np.zeros((n, 1)), n, FS)) == []
-    assert j.pending('control') == 2 and j.pending('probe') == 0
-    done = j.set_required('probe', False)
-    assert [k for k, _ in done] == [0, n] and all('probe' not in f for _, f in done)
-    j.set_required('probe', True)  # required again: the next frame waits for its probe
-    assert j.offer('control', encode_frame(np.zeros((n, 1)), 2 * n, FS)) == []
-    assert [k for k, _ in j.offer('probe', encode_frame(np.zeros((n, 1)), 2 * n, FS))] == [2 * n]
