@@ -26,6 +26,7 @@ under cProfile and writes ``DIR/<node name>.prof`` when it ends (a development a
 
 from __future__ import annotations
 
+import inspect
 import math
 import sys
 import time
@@ -374,6 +375,19 @@ def _stop_profile(profile: Any, name: str) -> None:
     profile.dump_stats(str(out / f'{name}.prof'))
 
 
+def warm_logger_caller_lookup() -> None:
+    """Pay at start-up, not at a node's first warning mid-run, for rclpy's caller lookup.
+
+    rclpy's logger names the calling file through ``inspect.getframeinfo``, whose first call in
+    a process maps every module in ``sys.modules`` to its file (``inspect.getmodule``): 40-55 ms
+    with numpy, scipy and numba loaded, measured here. A node's first refusal or resync warning
+    then stalled its callbacks for that long, and in a free-running graph at N = 100 that made
+    5-10 frames in a row late (the misses of the first 0.2 s). Later calls reuse the map
+    (about 0.5 ms per warning).
+    """
+    inspect.getframeinfo(sys._getframe())
+
+
 def run_node(node_cls: type[Node], args: list[str] | None = None) -> int:
     """Run one node until it finishes, fails or is interrupted; return the exit status.
 
@@ -394,6 +408,7 @@ def run_node(node_cls: type[Node], args: list[str] | None = None) -> int:
     profile = _start_profile()
     try:
         node = node_cls()
+        warm_logger_caller_lookup()
         executor = EventsExecutor()
         executor.add_node(node)
         # the loop runs in C++ until finish() completes the future (or SIGINT/SIGTERM shut the
