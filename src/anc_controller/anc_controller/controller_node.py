@@ -20,27 +20,29 @@ ignores the content of ``spid/estimate`` (it still waits for it, so the graph ke
 and its lock-step order).
 
 Free-running (``free_running: true``, set by the launcher for the hardware bridge or a plant in
-``mode: free``; lock-step is unchanged): the joins resync (avc_common.join) and the controller
-does not wait for anything the clock does not wait for. It controls each reference frame with
-the newest estimate it has (not the one valid for that frame: after an identifier restart none
-would ever be; S-hat = 0 before the first, so W does not adapt; the estimate reader is volatile,
-``qos.ESTIMATE_FREE``, so that a restarted controller is not replayed the writer's history);
-the update of a frame whose ``spid/error_w`` has not come when the next reference frame is
-there is lost (``updates_lost``: W is not adapted for it; waiting would make every later drive
-frame late for the bridge, which publishes reference[k] with error[k]). A source that
-publishes reference[k+1] with error[k] instead (the plant node in ``mode: free``: it steps
-frame k on its tick, then gives the graph a whole period for drive[k+1]) always has the next
-reference first; once an update is seen to trail its next reference that way
-(``updates_trail``), the controller waits for it while only one newer reference is queued, and
-gives it up at the second; references that do not continue the last controlled one (a gap, a
-restarted plant side) restart the filter lines from zero (``line_restarts``). Of a backlog of
-reference frames (a stall, or the queue of a restarted controller) only the newest two are
-controlled (``references_dropped``): the drive of a frame is due at the bridge before the next
-frame's reference. W is kept: the rig and its paths are the same, so control resumes at once
-(a restarted controller starts from W = 0, as at any start). W adapts only on frames whose
-reference came paced by the device clock (avc_common.join.PaceMonitor; ``updates_unpaced``
-otherwise): a backlog replayed after a link outage was never driven, its errors would push W
-the wrong way.
+``mode: free``; lock-step is unchanged): the joins resync (avc_common.join) and the controller does
+not wait for anything the clock does not wait for. It controls each reference frame with the newest
+estimate it has (not the one valid for that frame: after an identifier restart none would ever be;
+S-hat = 0 before the first, so W does not adapt; the estimate reader is volatile,
+``qos.ESTIMATE_FREE``, so that a restarted controller is not replayed the writer's history); the
+update of a frame whose ``spid/error_w`` has not come when the next reference frame is there is lost
+(``updates_lost``: W is not adapted for it; waiting would make every later drive frame late for the
+bridge, which publishes reference[k] with error[k]). A source that publishes reference[k+1] with
+error[k] instead (the plant node in ``mode: free``: it steps frame k on its tick, then gives the
+graph a whole period for drive[k+1]) always has the next reference first; told so
+(``reference_leads``, set by the launcher) or once an update is seen to trail its next reference
+that way (``updates_trail``), the controller waits for it while only one newer reference is queued,
+and gives it up at the second (then only the newest reference is controlled: the others' drive is
+already past due) or as soon as an estimate valid after that frame comes without it (the identifier
+did not identify the frame and sends no error_w for it); references that do not continue the last
+controlled one (a gap, a restarted plant side) restart the filter lines from zero
+(``line_restarts``). Of a backlog of reference frames (a stall, or the queue of a restarted
+controller) only the newest two are controlled (``references_dropped``): the drive of a frame is due
+at the bridge before the next frame's reference. W is kept: the rig and its paths are the same, so
+control resumes at once (a restarted controller starts from W = 0, as at any start). W adapts only
+on frames whose reference came paced by the device clock (avc_common.join.PaceMonitor;
+``updates_unpaced`` otherwise): a backlog replayed after a link outage was never driven, its errors
+would push W the wrong way.
 """
 
 from __future__ import annotations
@@ -87,6 +89,11 @@ class ControllerNodeConfig:
                                'plant mode free): the joins resync after a gap or a restart, '
                                'the newest estimate is used, a lost update is skipped',
                                read_only=True)
+    reference_leads: bool = param(False, 'free-running: the plant side publishes reference[k+1] '
+                                  'with error[k] (the plant node in mode free; set by the '
+                                  'launcher): wait for each update from the first frame on '
+                                  '(otherwise learned when an update first trails its next '
+                                  'reference)', read_only=True)
 
 
 def parse_fixed_s_hat(text: str, shape: tuple[int, int, int]) -> np.ndarray | None:
@@ -138,7 +145,10 @@ class ControllerNode(AvcNode):
         self._s_hat: np.ndarray | None = None  # free-running: the newest estimate
         self._awaiting: int | None = None  # free-running: frame controlled, update not yet done
         self._skipped: int | None = None  # free-running: the last frame whose update was given up
-        self._updates_trail = False  # free-running: updates come after the next reference
+        self._updates_trail = cfg.reference_leads  # free-running: updates come after the
+        # next reference
+        self._identified_to = 0  # free-running: valid_from of the newest estimate (the
+        # identifier is done with every frame before it, with or without an error_w)
         self._last_controlled: int | None = None
         self.pace = PaceMonitor(self.n, self.fs)  # free-running: may a frame adapt W?
         self._paced: dict[int, bool] = {}
@@ -192,6 +202,7 @@ class ControllerNode(AvcNode):
             return
         if self.free:
             self._s_hat = est.taps
+            self._identified_to = max(self._identified_to, est.valid_from)
             self._control_ready()
             return
         self._ready.extend(self.join_control.offer('estimate', est))
@@ -232,7 +243,10 @@ class ControllerNode(AvcNode):
                                     self.cfg.s_hat_taps))
         while self._ready:
             if self._awaiting is not None:
-                if self._updates_trail and len(self._ready) < 2:
+                # the identifier publishes the estimate for the next frame after error_w, and
+                # without one for a frame it did not identify (a resync, an unpaced frame)
+                given_up = self._identified_to > self._awaiting
+                if self._updates_trail and len(self._ready) < 2 and not given_up:
                     return  # this source sends the next reference first: the update is near
                 # a newer reference is here and the update is not: control it now (on time
                 # for the bridge) and do without that update (it normally comes within ~1 ms of
@@ -240,6 +254,13 @@ class ControllerNode(AvcNode):
                 self.core.skip_update()
                 self.counters['updates_lost'] += 1
                 self._skipped, self._awaiting = self._awaiting, None
+            if self._updates_trail:
+                # this source publishes reference[k + 1] at the tick that takes drive[k]: with
+                # a newer reference here, this one's drive is already past due (controlling it
+                # anyway kept the loop one frame late for as long as no update came)
+                while len(self._ready) > 1:
+                    self._ready.popleft()
+                    self.counters['references_dropped'] += 1
             k0, frames = self._ready.popleft()
             if self._last_controlled is not None and k0 != self._last_controlled + self.n:
                 self.core.restart_lines()

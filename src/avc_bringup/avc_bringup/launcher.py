@@ -13,6 +13,8 @@ A graph description is a YAML file (``config/graphs/<name>.yaml`` of this packag
         namespace: ''              # optional, relative to the graph's
         remap: {plant/error: /rig1/accel}
         ends_run: true             # its exit 0 completes the run (default: the node 'plant')
+        cpus: [0]                  # optional CPU affinity (indices into the CPUs this process
+                                   # may use, modulo their number; ignored with fewer than 2)
     run_config: {duration_s: 2.0}  # optional: RunConfig fields (avc_bringup.pipeline); the
                                    # nodes' core parameters are then derived from it exactly as
                                    # the in-process pipeline's (avc_bringup.graph_params);
@@ -26,7 +28,7 @@ Each node is started by its *installed* executable, resolved as ``ros2 run`` doe
 node exits 0 (the others are stopped, status 0), when any node fails (the others are stopped,
 status = that node's), or on SIGINT/SIGTERM (everything is stopped, status 130). Stopping sends
 SIGINT, then SIGTERM, then SIGKILL after bounded waits, and cleans Fast DDS shared memory after a
-SIGKILL.
+SIGKILL. ``cpus`` pins a node's process (all its threads) to CPUs; ``--no-pin`` ignores it.
 
 Programmatic use (tests, the demo): :func:`start_graph` returns a :class:`GraphHandle` with
 ``wait(timeout)``, ``stop()`` and ``poll()``.
@@ -51,7 +53,7 @@ import yaml
 
 PACKAGE = 'avc_bringup'
 NODE_KEYS = {'name', 'package', 'executable', 'params', 'parameters', 'namespace', 'remap',
-             'ends_run', 'args'}
+             'ends_run', 'args', 'cpus'}
 GRAPH_KEYS = {'description', 'namespace', 'nodes', 'duration_s', 'run_config'}
 #: Bounded waits of the stop sequence [s]: after SIGINT, after SIGTERM, after SIGKILL.
 STOP_WAITS = (5.0, 3.0, 2.0)
@@ -119,6 +121,8 @@ class NodeSpec:
     remap: dict[str, str] = dataclasses.field(default_factory=dict)
     ends_run: bool = False
     args: list[str] = dataclasses.field(default_factory=list)
+    #: CPU affinity, as indices into the CPUs the launcher may use (see :func:`node_cpus`).
+    cpus: list[int] = dataclasses.field(default_factory=list)
 
 
 @dataclasses.dataclass
@@ -189,6 +193,11 @@ def load_graph(description: str | Path | Mapping[str, Any]) -> Graph:
                              + (f'missing {sorted(missing)} ' if missing else '')
                              + (f'unknown {sorted(bad)}; known: {sorted(NODE_KEYS)}' if bad
                                 else ''))
+        cpus = entry.get('cpus') or []
+        if not (isinstance(cpus, list)
+                and all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in cpus)):
+            raise GraphError(f'graph {name!r}: node #{i} ({entry["name"]}): cpus must be a list '
+                             f'of CPU indices >= 0, got {cpus!r}')
         params = entry.get('params') or []
         params = [params] if isinstance(params, str) else params
         nodes.append(NodeSpec(
@@ -199,7 +208,7 @@ def load_graph(description: str | Path | Mapping[str, Any]) -> Graph:
             namespace=str(entry.get('namespace') or ''),
             remap={str(k): str(v) for k, v in (entry.get('remap') or {}).items()},
             ends_run=bool(entry.get('ends_run', False)),
-            args=[str(a) for a in entry.get('args') or []]))
+            args=[str(a) for a in entry.get('args') or []], cpus=list(cpus)))
     names = [n.name for n in nodes]
     dupes = sorted({n for n in names if names.count(n) > 1})
     if dupes:
@@ -324,7 +333,9 @@ FREE_RUNNING_NODES = ('controller_node', 'identifier_node', 'driver_node')
 def mark_free_running(graph: Graph) -> None:
     """A graph whose plant side is free-running (the hardware bridge, or the plant node with
     ``mode: free``): its controller, identifier and driver get ``free_running: true`` (their
-    joins resync after a gap or a restart, docs/ARCHITECTURE.md), unless set explicitly."""
+    joins resync after a gap or a restart, docs/ARCHITECTURE.md), unless set explicitly; with
+    the plant node, which publishes reference[k+1] with error[k], the controller also gets
+    ``reference_leads: true``."""
     plant = next((n for n in graph.nodes if n.name == 'plant'), None)
     if plant is None or not (plant.executable == 'bridge_node'
                              or plant.parameters.get('mode') == 'free'):
@@ -332,6 +343,8 @@ def mark_free_running(graph: Graph) -> None:
     for node in graph.nodes:
         if node.executable in FREE_RUNNING_NODES:
             node.parameters.setdefault('free_running', True)
+        if node.executable == 'controller_node' and plant.executable == 'plant_node':
+            node.parameters.setdefault('reference_leads', True)
 
 
 #: The driver's watchdog timeout [s] of a graph swapped to hardware (see :func:`swap_plant`).
@@ -472,8 +485,9 @@ class GraphHandle:
 
     def __init__(self, graph: Graph, processes: list[NodeProcess], log_dir: Path,
                  domain_id: int, env: Mapping[str, str] | None = None,
-                 prefixes: Mapping[str, Sequence[str]] | None = None) -> None:
+                 prefixes: Mapping[str, Sequence[str]] | None = None, pin: bool = True) -> None:
         self.env = dict(env or os.environ)  # the nodes' environment (for restart)
+        self.pin = pin  # apply the nodes' cpus (also on restart)
         self.prefixes = {k: list(v) for k, v in (prefixes or {}).items()}
         self.graph = graph
         self.processes = {p.spec.name: p for p in processes}
@@ -560,7 +574,7 @@ class GraphHandle:
         if old.returncode is None:
             raise GraphError(f'node {name!r} is still running')
         popen = _spawn(self.prefixes.get(name, []) + old.cmd, old.log_path, self.env,
-                       mode='a')
+                       mode='a', cpus=node_cpus(old.spec) if self.pin else None)
         self.processes[name] = NodeProcess(old.spec, old.cmd, old.log_path, popen)
         return self.processes[name]
 
@@ -575,14 +589,39 @@ class GraphHandle:
         self.stop()
 
 
+def node_cpus(spec: NodeSpec) -> set[int] | None:
+    """The CPUs to pin ``spec``'s process to, or None (no ``cpus``, or fewer than 2 CPUs).
+
+    Index i is the i-th CPU (modulo their number) of those this process may run on, so a
+    description written for two cores means the same on a bigger machine or in a cpuset.
+
+    Why the graphs pin: each lock-step frame crosses the four processes in series, and each
+    node still publishes and returns after it has handed the frame on. Alternating the nodes
+    of the critical path between two cores (plant 0, identifier 1, controller 0, driver 1)
+    wakes each receiver on the core its sender is not busy on: measured here, +5 % frames/s
+    for the FIR benchmark at N = 10 and 100 and +4 % for the gearbox (bench/graph_rtf.py).
+    """
+    if not spec.cpus or not hasattr(os, 'sched_getaffinity'):
+        return None
+    avail = sorted(os.sched_getaffinity(0))
+    if len(avail) < 2:
+        return None  # one CPU for everything: pinning could only serialise more
+    return {avail[c % len(avail)] for c in spec.cpus}
+
+
 def _spawn(cmd: list[str], log_path: Path, env: Mapping[str, str],
-           mode: str = 'w') -> subprocess.Popen:
-    """Start one node process, stdout and stderr to ``log_path`` (its command line first)."""
+           mode: str = 'w', cpus: set[int] | None = None) -> subprocess.Popen:
+    """Start one node process, stdout and stderr to ``log_path`` (its command line first);
+    pin it to ``cpus`` (set before the interpreter has started any thread: they inherit it)."""
     with open(log_path, mode) as log:
-        log.write('$ ' + ' '.join(cmd) + '\n')
+        log.write('$ ' + ' '.join(cmd) + (f'   # cpus {sorted(cpus)}' if cpus else '') + '\n')
         log.flush()
-        return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log,
-                                stderr=subprocess.STDOUT, env=dict(env), start_new_session=True)
+        popen = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log,
+                                 stderr=subprocess.STDOUT, env=dict(env), start_new_session=True)
+    if cpus:
+        with contextlib.suppress(OSError):  # (it already exited: its log says why)
+            os.sched_setaffinity(popen.pid, cpus)
+    return popen
 
 
 def default_domain_id() -> int:
@@ -595,7 +634,8 @@ def start_graph(description: str | Path | Mapping[str, Any] | Graph,
                 domain_id: int | None = None, log_dir: str | Path | None = None,
                 sets: Sequence[str] = (), duration: float | None = None,
                 env: Mapping[str, str] | None = None, runs: Sequence[str] = (),
-                prefixes: Mapping[str, Sequence[str]] | None = None) -> GraphHandle:
+                prefixes: Mapping[str, Sequence[str]] | None = None,
+                pin: bool = True) -> GraphHandle:
     """Start every node of a graph description as its own process.
 
     :param description: graph name, path, parsed mapping or :class:`Graph`.
@@ -607,6 +647,7 @@ def start_graph(description: str | Path | Mapping[str, Any] | Graph,
     :param runs: ``field=value`` RunConfig fields (graphs with a run_config).
     :param prefixes: node name -> command prefix, e.g. ``['ip', 'netns', 'exec', 'rig']`` to
         run it in a network namespace (the fault tests' two hosts).
+    :param pin: apply the nodes' ``cpus`` (:func:`node_cpus`).
     :raises GraphError: before anything is started, for a bad description or executable.
     """
     graph = description if isinstance(description, Graph) else load_graph(description)
@@ -627,11 +668,12 @@ def start_graph(description: str | Path | Mapping[str, Any] | Graph,
                       'PYTHONUNBUFFERED': '1', 'RCUTILS_COLORIZED_OUTPUT': '0'})
     child_env.update(env or {})
     processes: list[NodeProcess] = []
-    handle = GraphHandle(graph, processes, log_dir, domain, child_env, prefixes)
+    handle = GraphHandle(graph, processes, log_dir, domain, child_env, prefixes, pin)
     try:
         for spec, cmd in commands:
             log_path = log_dir / f'{spec.name}.log'
-            popen = _spawn(handle.prefixes.get(spec.name, []) + cmd, log_path, child_env)
+            popen = _spawn(handle.prefixes.get(spec.name, []) + cmd, log_path, child_env,
+                           cpus=node_cpus(spec) if pin else None)
             processes.append(NodeProcess(spec, cmd, log_path, popen))
             handle.processes[spec.name] = processes[-1]
     except OSError as err:
@@ -667,6 +709,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--record', nargs='?', const='', default=None, metavar='NAME',
                    help='record every topic, /clock, /diagnostics and the run parameters to '
                    'bags/NAME/ (default NAME: GRAPH-<time>); see avc_bringup.bag_cli')
+    p.add_argument('--no-pin', action='store_true',
+                   help="ignore the nodes' cpus (CPU affinity) of the graph description")
     p.add_argument('--print', dest='print_only', action='store_true',
                    help='print the node commands and exit')
     p.add_argument('--list', action='store_true', help='list the available graphs')
@@ -697,7 +741,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         apply_overrides(graph, args.sets, args.duration, args.runs, args.plant, args.backend)
         if args.print_only:
             for spec in graph.nodes:
-                print(' '.join(node_command(spec, graph.namespace)))
+                cpus = None if args.no_pin else node_cpus(spec)
+                pin = f'taskset -c {",".join(map(str, sorted(cpus)))} ' if cpus else ''
+                print(pin + ' '.join(node_command(spec, graph.namespace)))
             return 0
         domain = default_domain_id() if args.domain_id is None else args.domain_id
         if args.record is not None:  # hook: avc_bringup.bag_cli starts the recorder process
@@ -711,7 +757,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if not recording.wait_ready():
                 raise GraphError(f'the recorder did not start (log: {recording.log_path})')
             say(f'recording to {recording.bag}')
-        handle = start_graph(graph, domain, args.log_dir)
+        handle = start_graph(graph, domain, args.log_dir, pin=not args.no_pin)
     except (GraphError, FileExistsError) as err:
         if recording is not None:
             recording.stop()

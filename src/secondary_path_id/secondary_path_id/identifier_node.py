@@ -14,7 +14,11 @@ used for identification (``probe_missing``: e cannot be split without the probe 
 added), nor is one whose error frame came in a burst rather than paced by the device clock
 (``updates_unpaced``, avc_common.join.PaceMonitor: a backlog replayed after a link outage, whose
 probe never reached the actuators); the estimate and the probe for the next frame are still
-published, so the chain (driver, controller) resumes with the frame after it.
+published, so the chain (driver, controller) resumes with the frame after it. The order differs
+from lock-step: probe[k+1] first (the free-running driver drives a control frame without waiting
+for its probe, and control[k+1] follows error_w[k] through the controller), then error_w[k],
+then the estimate (a controller awaiting the update of frame k takes an estimate valid from
+k+1 with no error_w[k] before it as the sign that none will come).
 """
 
 from __future__ import annotations
@@ -137,8 +141,8 @@ class IdentifierNode(AvcNode):
                 self.counters['probe_missing' if v is None else 'updates_unpaced'] += 1
                 self._probes.clear()  # (another numbering's, or lost frames')
                 nxt = k0 + self.n
-                self.pub_estimate.publish(secondary_path_to_cdr(self.core.s_hat, nxt, self.fs))
                 self._publish_probe(nxt)
+                self.pub_estimate.publish(secondary_path_to_cdr(self.core.s_hat, nxt, self.fs))
                 continue
             if v is None:  # cannot happen in lock-step: the probe of k0 was sent by this node
                 self.finish(1, f'no probe was sent for frame {k0}')
@@ -149,11 +153,19 @@ class IdentifierNode(AvcNode):
             q = np.array(frames['control'].data[:, j:])  # contiguous, as the pipeline's q
             e = frames['error'].data
             out = self.core.update(e, v, q)
+            nxt = k0 + self.n
+            if self.free:
+                # the probe first: the free-running driver does not wait for it, and the control
+                # frame it goes with follows error_w through the controller (lock-step: error_w
+                # first, it is on the critical path and the driver waits for both)
+                self._publish_probe(nxt)
             self.pub_error_w.publish(frame_to_cdr(np.hstack((out.e_w, out.e_s, e)), k0, self.fs,
                                                   self._names['error_w']))
-            nxt = k0 + self.n
+            # the estimate after error_w: a free-running controller takes one valid after a
+            # frame it has no error_w for as the sign that none will come
             self.pub_estimate.publish(secondary_path_to_cdr(self.core.s_hat, nxt, self.fs))
-            self._publish_probe(nxt)
+            if not self.free:
+                self._publish_probe(nxt)
             self.counters['frames'] += 1
             if self.counters['frames'] % self.monitor_decimation == 0:  # (computed only then)
                 self.monitor({'probe_gain': float(np.mean(self.core.gain)),
