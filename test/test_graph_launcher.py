@@ -185,3 +185,54 @@ def test_stop_escalates_to_sigkill_for_a_stuck_node(monkeypatch, tmp_path) -> No
     assert handle.stop() == launcher.EXIT_INTERRUPTED
     assert popen.returncode == -signal.SIGKILL and handle.killed == ['stuck']
     assert time.monotonic() - t0 < 3.0
+
+
+def test_cpus_are_checked_and_mapped_onto_the_usable_cpus(tmp_path, monkeypatch) -> None:
+    from avc_bringup import launcher
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('nodes:\n  - {name: a, package: gear_plant_sim, executable: plant_node, '
+                   'cpus: [-1]}\n')
+    with pytest.raises(GraphError, match=r'cpus must be a list of CPU indices >= 0, got \[-1\]'):
+        load_graph(bad)
+    spec = launcher.NodeSpec(name='a', package='x', executable='x', cpus=[0, 3])
+    monkeypatch.setattr(os, 'sched_getaffinity', lambda _pid: {4, 6})
+    assert launcher.node_cpus(spec) == {4, 6}  # indices 0 and 3 of (4, 6), modulo 2
+    monkeypatch.setattr(os, 'sched_getaffinity', lambda _pid: {5})
+    assert launcher.node_cpus(spec) is None  # one CPU: never pinned
+    assert launcher.node_cpus(launcher.NodeSpec(name='b', package='x', executable='x')) is None
+    # the shipped lock-step graphs alternate their critical path between two cores
+    for name in ('fir-benchmark', 'gearbox'):
+        cpus = {n.name: n.cpus for n in load_graph(name).nodes}
+        assert cpus == {'plant': [0], 'identifier': [1], 'controller': [0], 'driver': [1]}
+
+
+def test_a_node_runs_pinned_to_its_cpus(ros_env, tmp_path) -> None:
+    from avc_bringup import launcher
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip('one CPU: the launcher does not pin')
+    graph = load_graph('plant-only')
+    graph.node('plant').cpus = [1]
+    want = launcher.node_cpus(graph.node('plant'))
+    handle = start_graph(graph, domain_id=int(ros_env['ROS_DOMAIN_ID']),
+                         log_dir=tmp_path / 'logs', sets=['plant.match_timeout_s=60'])
+    try:
+        pid = handle.processes['plant'].popen.pid
+        log = tmp_path / 'logs' / 'plant.log'
+        deadline = time.monotonic() + 20
+        while 'plant, lockstep' not in (log.read_text() if log.exists() else ''):
+            assert time.monotonic() < deadline and handle.poll() is None, 'plant did not start'
+            time.sleep(0.05)
+        # every thread (the DDS ones were created after the pin) runs on the wanted CPU only
+        threads = list(Path(f'/proc/{pid}/task').iterdir())
+        assert len(threads) > 1
+        assert all(os.sched_getaffinity(int(t.name)) == want for t in threads)
+    finally:
+        handle.stop()
+    unpinned = start_graph(graph, domain_id=int(ros_env['ROS_DOMAIN_ID']),
+                           log_dir=tmp_path / 'logs2', sets=['plant.match_timeout_s=60'],
+                           pin=False)
+    try:
+        assert os.sched_getaffinity(unpinned.processes['plant'].popen.pid) == \
+            os.sched_getaffinity(0)
+    finally:
+        unpinned.stop()

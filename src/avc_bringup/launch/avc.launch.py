@@ -7,6 +7,8 @@ description that ``./avc launch`` reads (avc_bringup.launcher.load_graph); the l
 a run-ending node (the plant) exits.
 """
 
+import shutil
+
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
 from launch.event_handlers import OnProcessExit
@@ -14,7 +16,13 @@ from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from avc_bringup.launcher import apply_overrides, load_graph, node_namespace, ros_parameters
+from avc_bringup.launcher import (
+    apply_overrides,
+    load_graph,
+    node_cpus,
+    node_namespace,
+    ros_parameters,
+)
 
 
 def _graph_nodes(context):
@@ -24,7 +32,9 @@ def _graph_nodes(context):
     enders = {spec.name for spec in graph.run_enders}
     actions = []
     for spec in graph.nodes:
-        node = Node(package=spec.package, executable=spec.executable, name=spec.name,
+        cpus = node_cpus(spec) if shutil.which('taskset') else None  # as ./avc launch pins
+        node = Node(prefix=f'taskset -c {",".join(map(str, sorted(cpus)))}' if cpus else None,
+                    package=spec.package, executable=spec.executable, name=spec.name,
                     namespace=node_namespace(graph, spec),
                     parameters=[str(p) for p in spec.params] + [ros_parameters(spec)],
                     remappings=list(spec.remap.items()), arguments=spec.args, output='screen')
