@@ -102,8 +102,13 @@ def test_sigkill_of_the_recorder_leaves_every_complete_chunk(procs, tmp_path, ro
         (Path('/dev/shm') / name).unlink(missing_ok=True)
     assert not (bag / 'metadata.yaml').exists()
     out, counts = recover_bag(bag, tmp_path / 'recovered')
-    # every chunk on disk is read back: the messages cover the file up to the cut
-    assert counts['/plant/error'] * 900 > 0.5 * size_at_kill / len(FRAME_TOPICS)
+    # every chunk on disk is read back: the recovered messages make up most of the file up to
+    # the cut (their payload against its bytes, all topics together: the topics need not be
+    # level at the cut, a reliable reader trails on a topic while a lost sample is repaired)
+    from rosbags.rosbag2 import Reader
+    with Reader(out) as reader:
+        payload = sum(len(raw) for _, _, raw in reader.messages())
+    assert payload > 0.5 * size_at_kill, (payload, size_at_kill, counts)
     data = open_bag(out)
     for t in FRAME_TOPICS:
         starts = sorted(data.frames(t))
