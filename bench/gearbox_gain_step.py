@@ -30,6 +30,11 @@ windows as if the change came at ``change_at_s``). Per run:
   before the change minus :data:`BACK_MARGIN_DB` where that was below the requirement (a line
   the run never held at 20 dB, because it is cancelled into the sensor noise, is back when it
   is back where it was); None if never;
+* ``reconverge_vs_unchanged_s`` (changes only, with the row ``none`` run): the same with each
+  line's threshold, per window, lowered to the same seed's run without the change (same noise
+  and disturbance samples) minus :data:`BACK_MARGIN_DB` where that was below the requirement:
+  the change no longer shows against the converged run it interrupted, even where the sensor
+  noise keeps a line under its 20 dB in that run too; None if never;
 * ``loop_gain_events``: (time [s of control], loop gain) of each rescale of W;
   ``watchdog_events``: (time [s of control], W step scale after it) of each watchdog reset.
 
@@ -143,8 +148,21 @@ def evaluate(res: pipeline.RunResult) -> dict[str, Any]:
                reconverge_to_before_s=None if back is None else round(back, 3),
                reconverge_per_harmonic_s=[None if t is None else round(t, 3) for t in per_h],
                worst_margin_db=[(round(float(t), 3), round(float(m), 2))
-                                for t, m in zip(times, margin, strict=True)])
+                                for t, m in zip(times, margin, strict=True)],
+               track_db=track.round(3).tolist())
     return out
+
+
+def reconverge_vs_unchanged(row: dict[str, Any], unchanged: dict[str, Any]) -> float | None:
+    """``reconverge_vs_unchanged_s`` of a change's run against the same seed's run without it
+    (module docstring); None if never or if either has no track (diverged)."""
+    if row.get('track_db') is None or unchanged.get('track_db') is None:
+        return None
+    track, ref = np.asarray(row['track_db']), np.asarray(unchanged['track_db'])
+    times = CHANGE_AT_S + WINDOW_S + HOP_S * np.arange(len(track))  # (the same windows)
+    thresholds = np.minimum(np.asarray(REQUIRED)[None, :, None], ref - BACK_MARGIN_DB)
+    t = spectra.convergence_time(times - CHANGE_AT_S, track, thresholds)
+    return None if t is None else round(t, 3)
 
 
 def gearbox_gain_step_runs(change: str, seeds: Sequence[int], *,
@@ -198,6 +216,10 @@ def summary_rows(change: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
     within = sum(1 for t in rec if t <= 2.0)
     back = sum(1 for r in rows if not r['diverged'] and r.get('reconverge_to_before_s') is not None
                and r['reconverge_to_before_s'] <= 2.0)
+    vs_unchanged = (sum(1 for r in rows if not r['diverged']
+                        and r['reconverge_vs_unchanged_s'] is not None
+                        and r['reconverge_vs_unchanged_s'] <= 2.0)
+                    if rows and 'reconverge_vs_unchanged_s' in rows[0] else None)
     per_h = [sum(1 for r in rows if not r['diverged'] and r['reconverge_per_harmonic_s'][h]
                  is not None and r['reconverge_per_harmonic_s'][h] <= 2.0)
              for h in range(len(HARMONICS))]
@@ -209,6 +231,7 @@ def summary_rows(change: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
             'reconverged_within_2s': within,
             'reconverged_within_2s_per_harmonic': per_h,
             'back_to_before_within_2s': back,
+            'back_to_unchanged_within_2s': vs_unchanged,
             'loop_gain_rescales': sum(len(r.get('loop_gain_events', ())) for r in rows),
             'watchdog_resets': sum(len(r.get('watchdog_events', ())) for r in rows),
             'watchdog_runs': sum(1 for r in rows if r.get('watchdog_events')),
@@ -255,20 +278,29 @@ def main(argv: list[str] | None = None) -> int:
           'attenuation [dB] f_m / 2 f_m / 3 f_m, smaller of s3/s4: median (worst) over the runs '
           'that did not diverge\n')
     print('| change | diverged (before the change) | re-converged <= 2 s: all lines | f_m / '
-          '2 f_m / 3 f_m | back to the level before <= 2 s | re-converge median / worst | last '
-          '0.5 s before | last 0.5 s of the run | W rescales | watchdog resets (runs) |')
-    print('|---|---|---|---|---|---|---|---|---|---|')
+          '2 f_m / 3 f_m | back to the level before <= 2 s | back to the unchanged run <= 2 s | '
+          're-converge median / worst | last 0.5 s before | last 0.5 s of the run | W rescales | '
+          'watchdog resets (runs) |')
+    print('|---|---|---|---|---|---|---|---|---|---|---|')
+    unchanged: dict[int, dict[str, Any]] = {}
     for change in changes:
         rows = gearbox_gain_step_runs(change, seeds, **overrides)
+        if change == NO_CHANGE:
+            unchanged = {r['seed']: r for r in rows}
+        elif unchanged:
+            for r in rows:
+                r['reconverge_vs_unchanged_s'] = reconverge_vs_unchanged(r, unchanged[r['seed']])
         s = summary_rows(change, rows)
         result['changes'][change] = {'summary': s, 'runs': rows}
         med = '-' if s['reconverge_s_median'] is None else f'{s["reconverge_s_median"]:.2f}'
         worst = '-' if s['reconverge_s_worst'] is None else f'{s["reconverge_s_worst"]:.2f}'
-        n = s['runs']
+        n, vs = s['runs'], s['back_to_unchanged_within_2s']
         print(f'| {change} | {s["diverged"]}/{n} ({s["diverged_before_change"]}) | '
               f'{s["reconverged_within_2s"]}/{n} | '
               f'{" / ".join(str(c) for c in s["reconverged_within_2s_per_harmonic"])} | '
-              f'{s["back_to_before_within_2s"]}/{n} | {med} / {worst} s | '
+              f'{s["back_to_before_within_2s"]}/{n} | '
+              f'{"-" if vs is None else f"{vs}/{n}"} | '
+              f'{med} / {worst} s | '
               f'{_cell(s["before_median_db"], s["before_worst_db"])} | '
               f'{_cell(s["after_median_db"], s["after_worst_db"])} | '
               f'{s["loop_gain_rescales"]} | {s["watchdog_resets"]} ({s["watchdog_runs"]}) |',

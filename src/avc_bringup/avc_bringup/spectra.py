@@ -211,9 +211,12 @@ def attenuation_vs_time(e: np.ndarray, d: np.ndarray, fs: float, f_m: float | np
 def convergence_time(times: np.ndarray, att: np.ndarray, thresholds: np.ndarray,
                      start_s: float = 0.0) -> float | None:
     """First time >= start_s from which every entry of att (T, H, K) stays >= its threshold
-    [dB] to the end (thresholds (H,) per harmonic, or (H, K) per line); None if never."""
+    [dB] to the end (thresholds (H,) per harmonic, (H, K) per line, or (T, H, K) per line and
+    window); None if never."""
     th = np.asarray(thresholds, dtype=float)
-    ok = np.all(att >= (th[:, None] if th.ndim == 1 else th)[None], axis=(1, 2))
+    if th.ndim < 3:
+        th = (th[:, None] if th.ndim == 1 else th)[None]
+    ok = np.all(att >= th, axis=(1, 2))
     ok &= times >= start_s
     if not ok[-1]:
         return None
