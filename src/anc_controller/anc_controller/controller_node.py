@@ -202,7 +202,8 @@ class ControllerNode(AvcNode):
             return
         if self.free:
             self._s_hat = est.taps
-            self._identified_to = max(self._identified_to, est.valid_from)
+            self._identified_to = est.valid_from  # (one writer, in order; a restarted one
+            # starts again from its initial estimate, valid from 0)
             self._control_ready()
             return
         self._ready.extend(self.join_control.offer('estimate', est))

@@ -609,6 +609,13 @@ def node_cpus(spec: NodeSpec) -> set[int] | None:
     return {avail[c % len(avail)] for c in spec.cpus}
 
 
+def taskset_prefix(spec: NodeSpec) -> list[str]:
+    """``taskset -c CPUS``, the shell form of :func:`node_cpus` (``--print``, ros2 launch), or
+    [] when the node is not pinned."""
+    cpus = node_cpus(spec)
+    return ['taskset', '-c', ','.join(map(str, sorted(cpus)))] if cpus else []
+
+
 def _spawn(cmd: list[str], log_path: Path, env: Mapping[str, str],
            mode: str = 'w', cpus: set[int] | None = None) -> subprocess.Popen:
     """Start one node process, stdout and stderr to ``log_path`` (its command line first);
@@ -741,9 +748,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         apply_overrides(graph, args.sets, args.duration, args.runs, args.plant, args.backend)
         if args.print_only:
             for spec in graph.nodes:
-                cpus = None if args.no_pin else node_cpus(spec)
-                pin = f'taskset -c {",".join(map(str, sorted(cpus)))} ' if cpus else ''
-                print(pin + ' '.join(node_command(spec, graph.namespace)))
+                pin = [] if args.no_pin else taskset_prefix(spec)
+                print(' '.join(pin + node_command(spec, graph.namespace)))
             return 0
         domain = default_domain_id() if args.domain_id is None else args.domain_id
         if args.record is not None:  # hook: avc_bringup.bag_cli starts the recorder process

@@ -19,9 +19,9 @@ from launch_ros.actions import Node
 from avc_bringup.launcher import (
     apply_overrides,
     load_graph,
-    node_cpus,
     node_namespace,
     ros_parameters,
+    taskset_prefix,
 )
 
 
@@ -32,8 +32,8 @@ def _graph_nodes(context):
     enders = {spec.name for spec in graph.run_enders}
     actions = []
     for spec in graph.nodes:
-        cpus = node_cpus(spec) if shutil.which('taskset') else None  # as ./avc launch pins
-        node = Node(prefix=f'taskset -c {",".join(map(str, sorted(cpus)))}' if cpus else None,
+        pin = taskset_prefix(spec) if shutil.which('taskset') else []  # as ./avc launch pins
+        node = Node(prefix=' '.join(pin) or None,
                     package=spec.package, executable=spec.executable, name=spec.name,
                     namespace=node_namespace(graph, spec),
                     parameters=[str(p) for p in spec.params] + [ros_parameters(spec)],
