@@ -44,6 +44,16 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
             item.add_marker(pytest.mark.timeout(DEFAULT_TIMEOUT_S))
 
 
+def write_params(path: Path, values: dict | None = None, **more: object) -> Path:
+    """Write a ROS 2 params file giving every node (``/**``) ``values`` and ``more`` (strings
+    quoted)."""
+    items = {**(values or {}), **more}.items()
+    lines = ['/**:', '  ros__parameters:'] + [
+        f'    {k}: {v!r}' if isinstance(v, str) else f'    {k}: {v}' for k, v in items]
+    path.write_text('\n'.join(lines) + '\n')
+    return path
+
+
 @pytest.fixture(autouse=True)
 def ros_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[dict[str, str]]:
     """Per-test ROS environment (domain, localhost, log dir) and the leftover checks."""

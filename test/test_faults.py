@@ -15,16 +15,11 @@ import pytest
 
 from avc_bringup.launcher import resolve_executable
 from avc_common.frames import encode_frame, encode_secondary_path, frame_to_cdr
+from test.conftest import write_params
 
 N = 10
 FS = 10_000.0
 FRAMES = 14
-
-
-def _params(path, values: dict) -> str:
-    lines = ['/**:', '  ros__parameters:'] + [f'    {k}: {v}' for k, v in values.items()]
-    path.write_text('\n'.join(lines) + '\n')
-    return str(path)
 
 
 @pytest.mark.timeout(120)
@@ -36,11 +31,11 @@ def test_controller_refuses_malformed_frames_and_keeps_controlling(ros, procs,
     from avc_common.qos import ESTIMATE, LOCKSTEP
     from avc_interfaces.msg import SecondaryPath, SignalFrame
 
-    params = _params(tmp_path / 'controller.yaml', {
+    params = write_params(tmp_path / 'controller.yaml', {
         'frame_size': N, 'control_subscribers': 1, 'match_timeout_s': 60.0, 'gate': False,
         'mu_w': 0.01})
     cmd = [str(resolve_executable('anc_controller', 'controller_node')), '--ros-args',
-           '--params-file', params]
+           '--params-file', str(params)]
     proc = procs.start('controller', cmd)
     node = ros.node('fault_injector')
     pubs = {t: node.create_publisher(cls, t, qos) for t, cls, qos in (

@@ -21,6 +21,7 @@ import pytest
 
 from avc_bringup.launcher import resolve_executable
 from avc_common.frames import encode_frame, encode_secondary_path
+from test.conftest import write_params
 
 N = 10
 FS = 10_000.0
@@ -35,11 +36,9 @@ def test_free_running_controller_keeps_a_leading_reference_source_on_time(ros, p
     from avc_common.qos import ESTIMATE_PUB, LOCKSTEP, LOCKSTEP_PUB
     from avc_interfaces.msg import SecondaryPath, SignalFrame
 
-    params = tmp_path / 'controller.yaml'
-    params.write_text('/**:\n  ros__parameters:\n' + ''.join(
-        f'    {k}: {v}\n' for k, v in {'frame_size': N, 'control_subscribers': 1,
-                                       'match_timeout_s': 60.0, 'free_running': True,
-                                       'reference_leads': True}.items()))
+    params = write_params(tmp_path / 'controller.yaml', {
+        'frame_size': N, 'control_subscribers': 1, 'match_timeout_s': 60.0,
+        'free_running': True, 'reference_leads': True})
     proc = procs.start('controller', [str(resolve_executable('anc_controller', 'controller_node')),
                                       '--ros-args', '--params-file', str(params)])
     node = ros.node('leading_plant')

@@ -5,11 +5,11 @@ refused with a message naming the parameter and its allowed range, and the node 
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import pytest
 
 from avc_bringup.launcher import resolve_executable
+from test.conftest import write_params
 
 #: node -> (package, executable, bad start-up value, its message, bad run-time value, good one)
 NODES = {
@@ -26,13 +26,6 @@ NODES = {
                "'force_limit' = -1.0 is outside the allowed range [0.0, 1000000.0]",
                ('force_limit', 2e6), ('force_limit', 100.0)),
 }
-
-
-def write_params(path: Path, values: dict) -> Path:
-    lines = ['/**:', '  ros__parameters:'] + [
-        f'    {k}: {v!r}' if isinstance(v, str) else f'    {k}: {v}' for k, v in values.items()]
-    path.write_text('\n'.join(lines) + '\n')
-    return path
 
 
 @pytest.mark.parametrize('name', sorted(NODES))

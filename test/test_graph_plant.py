@@ -11,6 +11,7 @@ import pytest
 from avc_bringup.launcher import resolve_executable
 from avc_common.frames import decode_frame, encode_frame
 from avc_common.qos import LOCKSTEP
+from test.conftest import write_params
 
 N, FS = 50, 10_000.0
 
@@ -20,13 +21,6 @@ def plant_cmd(params_file: Path, *extra: str) -> list[str]:
     exe = resolve_executable('gear_plant_sim', 'plant_node')
     return [str(exe), '--ros-args', '--params-file', str(params_file), *extra,
             '-r', '__node:=plant']
-
-
-def write_params(path: Path, **values: object) -> Path:
-    lines = ['/**:', '  ros__parameters:'] + [f'    {k}: {v!r}' if isinstance(v, str)
-                                                 else f'    {k}: {v}' for k, v in values.items()]
-    path.write_text('\n'.join(lines) + '\n')
-    return path
 
 
 class EchoDriver:
