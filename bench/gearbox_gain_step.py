@@ -159,9 +159,10 @@ def reconverge_vs_unchanged(row: dict[str, Any], unchanged: dict[str, Any]) -> f
     if row.get('track_db') is None or unchanged.get('track_db') is None:
         return None
     track, ref = np.asarray(row['track_db']), np.asarray(unchanged['track_db'])
-    times = CHANGE_AT_S + WINDOW_S + HOP_S * np.arange(len(track))  # (the same windows)
+    # the window ends after the change, as attenuation_vs_time gives them (same for both runs)
+    times = WINDOW_S + HOP_S * np.arange(len(track))
     thresholds = np.minimum(np.asarray(REQUIRED)[None, :, None], ref - BACK_MARGIN_DB)
-    t = spectra.convergence_time(times - CHANGE_AT_S, track, thresholds)
+    t = spectra.convergence_time(times, track, thresholds)
     return None if t is None else round(t, 3)
 
 
