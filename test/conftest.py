@@ -113,6 +113,13 @@ class Ros:
         self.nodes.append(node)
         return node
 
+    def destroy(self, node) -> None:
+        """Destroy a test node before the end of the test (its readers no longer match)."""
+        if node in self.executor.get_nodes():
+            self.executor.remove_node(node)
+        self.nodes.remove(node)
+        node.destroy_node()
+
     def spin_until(self, done: Callable[[], bool], timeout: float, what: str = '') -> float:
         """Spin until ``done()`` is true; return the wall time it took [s].
 

@@ -73,17 +73,39 @@ def bridge_summary(handle) -> str:
     return lines[-1] if lines else ''
 
 
-@pytest.mark.timeout(90)
-def test_loopback_closed_loop_attenuates_the_fir_benchmark(ros, ros_env, tmp_path) -> None:
-    node = ros.node('tap')
+def watchdog_trips(handle) -> list[str]:
+    """The driver's watchdog trips of a run (log lines)."""
+    text = handle.processes['driver'].log_path.read_text(errors='replace')
+    return [line for line in text.splitlines() if 'watchdog: no valid control frame' in line]
+
+
+def run_loopback(ros, ros_env, tmp_path: Path, attempt: int):
+    """One 3-s loopback run with taps on plant/error and plant/disturbance (the tap node is
+    destroyed after it: the next run's plant counts the subscribers it waits for)."""
+    node = ros.node(f'tap{attempt}')
     err, dist = Frames(node, 'plant/error'), Frames(node, 'plant/disturbance')
-    handle = start_rig(tmp_path, ros_env, 3.0, TAPS)
+    handle = start_rig(tmp_path / f'run{attempt}', ros_env, 3.0, TAPS)
     try:
         ros.spin_until(lambda: handle.poll() is not None, 80, 'the end of the run')
     finally:
         handle.stop()
+        ros.destroy(node)
     assert handle.result == 0, handle.reason
+    return handle, err, dist
+
+
+@pytest.mark.timeout(150)
+def test_loopback_closed_loop_attenuates_the_fir_benchmark(ros, ros_env, tmp_path) -> None:
+    handle, err, dist = run_loopback(ros, ros_env, tmp_path, 0)
+    if trips := watchdog_trips(handle):
+        # A host stall of more than the watchdog timeout (0.2 s: a CI machine did it once in
+        # about 30 suite runs, at 20 missed drive frames) trips the latched watchdog, and the
+        # drive is then zero to the end: right for a rig (the E-stop test below checks that),
+        # but no measurement of the loop. The run is repeated once; the second must pass.
+        print(f'\nfirst run discarded, the host stalled: {trips[0]}')
+        handle, err, dist = run_loopback(ros, ros_env, tmp_path, 1)
     summary = bridge_summary(handle)
+    trips = watchdog_trips(handle)
     frames = round(3.0 * FS / N)
     # the tap is a test-process reader: on a loaded machine it may lose a few frames (the
     # graph's own joins would have failed the run); the tail must be there
@@ -97,6 +119,7 @@ def test_loopback_closed_loop_attenuates_the_fir_benchmark(ros, ros_env, tmp_pat
     print(f'\nloopback, free-running, N = {N}, d = 2 frames, L_s = 256, L_w = 32: attenuation '
           f'over the last 0.5 s {att:.1f} dB ({len(tail)} frames); bridge: {summary}')
     assert 'io_delay_frames 2' in summary
+    assert not trips, f'the driver\'s watchdog tripped again: {trips}; bridge: {summary}'
     assert missed < frames // 5, summary
     assert att >= 40.0, summary
 

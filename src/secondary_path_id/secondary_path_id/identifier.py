@@ -137,7 +137,9 @@ class OnlineIdentifier:
                              f'got J={self.j}, K={self.k}')
         self._mask = (np.repeat(np.eye(self.k, self.j), config.taps, axis=1)
                       if config.decentralized else None)  # (K, J L_s)
-        self._source = None if probe_source is None else np.asarray(probe_source, dtype=float)
+        # contiguous: its frames are then the compiled probe kernel's one array layout
+        self._source = (None if probe_source is None
+                        else np.ascontiguousarray(probe_source, dtype=float))
         if self._source is not None and (self._source.ndim != 2 or self._source.shape[1] != self.j):
             raise ValueError(f'probe_source must have shape (T, {self.j})')
         self.s_hat = np.zeros((self.k, self.j, config.taps))  # (K, J, L_s)
