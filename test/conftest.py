@@ -141,10 +141,8 @@ class Ros:
 
     def close(self) -> None:
         """Destroy the nodes and shut rclpy down."""
-        for node in self.nodes:
-            if node in self.executor.get_nodes():
-                self.executor.remove_node(node)
-            node.destroy_node()
+        for node in list(self.nodes):
+            self.destroy(node)
         self.executor.shutdown()
         self.rclpy.try_shutdown()
 

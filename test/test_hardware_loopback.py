@@ -98,8 +98,8 @@ def run_loopback(ros, ros_env, tmp_path: Path, attempt: int):
 def test_loopback_closed_loop_attenuates_the_fir_benchmark(ros, ros_env, tmp_path) -> None:
     handle, err, dist = run_loopback(ros, ros_env, tmp_path, 0)
     if trips := watchdog_trips(handle):
-        # A host stall of more than the watchdog timeout (0.2 s: a CI machine did it once in
-        # about 30 suite runs, at 20 missed drive frames) trips the latched watchdog, and the
+        # A host stall of more than the watchdog timeout (0.2 s; seen in CI: 20 missed drive
+        # frames, then 0.0 dB) trips the latched watchdog, and the
         # drive is then zero to the end: right for a rig (the E-stop test below checks that),
         # but no measurement of the loop. The run is repeated once; the second must pass.
         print(f'\nfirst run discarded, the host stalled: {trips[0]}')
