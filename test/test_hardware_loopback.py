@@ -67,16 +67,20 @@ class Frames:
         return max(self.data, default=-1)
 
 
+def log_lines(handle, node: str, marker: str) -> list[str]:
+    """The lines of a node's log that contain ``marker``."""
+    text = handle.processes[node].log_path.read_text(errors='replace')
+    return [line for line in text.splitlines() if marker in line]
+
+
 def bridge_summary(handle) -> str:
-    text = handle.processes['plant'].log_path.read_text(errors='replace')
-    lines = [line for line in text.splitlines() if 'run complete' in line]
+    lines = log_lines(handle, 'plant', 'run complete')
     return lines[-1] if lines else ''
 
 
 def watchdog_trips(handle) -> list[str]:
     """The driver's watchdog trips of a run (log lines)."""
-    text = handle.processes['driver'].log_path.read_text(errors='replace')
-    return [line for line in text.splitlines() if 'watchdog: no valid control frame' in line]
+    return log_lines(handle, 'driver', 'watchdog: no valid control frame')
 
 
 def run_loopback(ros, ros_env, tmp_path: Path, attempt: int):
