@@ -126,7 +126,7 @@ def test_gearbox_graph_parameters() -> None:
     assert 'actuator_gain_steps' not in opts
     gain = node_parameters(gearbox_run_config(duration_s=2.0, change_at_s=1.0, change='gain3'))
     assert gain['plant']['plant_options']['actuator_gain_steps'] == [[20000, 3.0]]
-    assert gain['controller']['gain_track'] is True
+    assert gain['controller']['gain_track'] is True and gain['controller']['gain_fall'] is True
     ctl, ident = run.controller_config(), run.identifier_config()
     assert params['controller']['taps_w'] == ctl.taps_w == 1
     assert params['controller']['gate'] is False and params['controller']['watchdog_factor'] == 0

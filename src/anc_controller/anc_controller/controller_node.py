@@ -302,11 +302,14 @@ class ControllerNode(AvcNode):
 
     def diagnostic_values(self) -> dict[str, Any]:
         """Counters, and the core's watchdog resets of W (gated and ungated), the ungated
-        watchdog's back-offs of the W step and the step scale now."""
+        watchdog's back-offs of the W step and the step scale now; the loop gain in force and
+        its rescales (the tracker's rises and reversals, the fall estimate's falls)."""
         values = super().diagnostic_values()
         values['watchdog_resets'] = self.core.resets
         values['watchdog_backoffs'] = self.core.backoffs
         values['w_step_scale'] = self.core.mu_scale
+        values['loop_gain'] = self.core.loop_gain
+        values['loop_gain_rescales'] = len(self.core.gain_events)
         return values
 
 

@@ -20,7 +20,8 @@ q_control=False, gate=False)::
 with eps = e_w (modified, Eq. 17) or e (standard FxLMS, Eriksson), and e_w, e_s formed by the
 identifier (secondary_path_id): e_w = e - S_hat * v', e_s = e_w - q. With ``gain_track`` the step
 is mu_w / rho and W is rescaled when rho changes: rho is the loop gain of the secondary path
-relative to S_hat, tracked from the control's own transients (:class:`LoopGainTracker`).
+relative to S_hat, tracked from the control's own transients (:class:`LoopGainTracker`: rises
+and reversals; with ``gain_fall``, :class:`GainFallEstimator`: falls).
 W descends e_w^2; Q learns the part of e_w that the reference predicts (with q_control: the
 primary path d = P*x alone), so that e_s is free of it. The gate holds W until
 P(e_s) < gate_ratio P(e - e_w); the watchdog resets W and closes the gate when
@@ -140,6 +141,25 @@ class ControllerConfig:
                                    'smaller mismatches of S_hat are left to the FxLMS gain '
                                    'margin (and to the identifier), falls to the loop', lo=1.0,
                                    hi=1e6, read_only=True)
+    gain_fall: bool = param(False, 'act on falls of the loop gain too (needs gain_track): an '
+                            'instrumental-variable estimate from the frame-to-frame changes of '
+                            'the harmonic amplitudes of e_w and S_hat * y (GainFallEstimator); '
+                            'when it is below gain_fall_ratio x rho, with information and '
+                            'significance, W is rescaled and the W step raised as for a rise. '
+                            'Needs frames of at least a period of the reference', read_only=True)
+    gain_fall_memory: float = param(2250.0, 'memory 1 / (1 - lambda) of the fall estimate\'s '
+                                    'sums [samples]', lo=1.0, hi=1e9, read_only=True)
+    gain_fall_info: float = param(10.0, 'relative information needed before the fall estimate '
+                                  'acts: rho^2 / variance of the estimate', lo=0.0, hi=1e12,
+                                  read_only=True)
+    gain_fall_t: float = param(1.5, 'significance needed: |rho - c_est| / std(c_est)', lo=0.0,
+                               hi=1e6, read_only=True)
+    gain_fall_ratio: float = param(0.7, 'the fall estimate acts only below this fraction of rho',
+                                   lo=0.0, hi=1.0, read_only=True)
+    gain_fall_hold: float = param(5000.0, 'no fall is acted on for this long after a rise or a '
+                                  'reversal [samples]: the loop is then near its margin and '
+                                  'rings, which the fall model misreads', lo=0.0, hi=1e9,
+                                  read_only=True)
 
 
 class LoopGainTracker:
@@ -162,13 +182,16 @@ class LoopGainTracker:
     it carries enough information: exponentially weighted sums (memory ``memory`` samples) give
     rho_est = (z.e - a^T G^-1 b) / (z.z - a^T G^-1 a) (p eliminated; G = r.r, a = r.z, b = r.e),
     information I = (z.z - a^T G^-1 a) / s^2 (s^2 the residual variance), and :meth:`update`
-    reports rho_est when I >= ``info``, |rho_est - rho| sqrt(I) >= ``t_min`` and either
+    reports rho_est when I rho^2 >= ``info`` (the information relative to the gain in force:
+    after a fall to rho, W and z are 1/rho times larger, and so would be the information of the
+    loop's own biased fluctuations), |rho_est - rho| sqrt(I) >= ``t_min`` and either
     rho_est / rho > band (the loop gain grew: W would diverge) or rho_est / rho < -1/band
     (reversed, by a comparable magnitude: not the near-zero estimates of a clipped drive).
     A tripled gain or a reversal makes the loop diverge, which is informative: detected within
-    one or two frames (I ~ 20 - 100). A fall of the gain is not acted on: the loop stays stable
-    (only slower) and gives little information (its transient is slow), and raising the step on
-    a wrong estimate would make it diverge. The significance test takes the residual for noise:
+    one or two frames (I ~ 20 - 100). A fall of the gain is not acted on here: the loop stays
+    stable (only slower), and after a fall this estimate is biased by the closed loop (W adapts
+    on the same e_w); :class:`GainFallEstimator` measures falls. The significance test takes
+    the residual for noise:
     on a noise-free plant any shape mismatch of S_hat is "significant" (the FIR benchmark, whose
     configuration re-identifies S_hat with its probe instead and leaves this off).
     """
@@ -224,9 +247,136 @@ class LoopGainTracker:
         t = (rho - self.rho) * math.sqrt(info)
         self.last = (rho, t, info)
         ratio = rho / self.rho
-        if info >= self.info and abs(t) >= self.t_min and (
+        # information relative to the gain in force: after a fall W (so z) is 1/rho times
+        # larger and the loop's own fluctuations would pass an absolute threshold
+        if info * self.rho * self.rho >= self.info and abs(t) >= self.t_min and (
                 ratio > self.band or ratio < -1.0 / self.band):
             return rho
+        return None
+
+
+class GainFallEstimator:
+    """Instrumental-variable estimate of the loop gain from frame-to-frame changes, for falls.
+
+    Why: after the actuators' force constant falls (x 0.3), the loop stays stable but its gain
+    is 0.3 of the design's, and the gearbox's f_m line, cancelled into the sensor noise, is no
+    longer held (docs/ALGORITHM.md). :class:`LoopGainTracker` cannot measure a fall: its
+    sample-level residual is dominated by the uncontrolled 12 f_m line, and W adapts on the
+    same e_w, which biases a regression of e_w on z = S_hat * y in closed loop.
+
+    The model, per frame k: E_k and Z_k, the least-squares amplitudes of e_w and z on the
+    frame's reference window r (the harmonic content at the reference frequencies: the
+    uncontrolled lines and the broadband noise mostly drop out), obey
+
+        dE_k = a dZ_k + b dZ_{k-1} + dM_k,     d: the change from frame k - 1,
+
+    with the primary path gone in the difference, a the gain within the frame and b the part
+    of a change of the control that the plant answers in the next frame (its response is
+    longer than S_hat); the loop gain relative to S_hat is c = a + b. M_k, the frame's noise,
+    enters W (so dZ_{k+1}) through the update, which is the closed-loop bias of a plain fit.
+    The instruments dZ_{k-1}, dZ_{k-2} depend on the errors up to frame k - 2 only, so they are
+    uncorrelated with dM_k: exponentially weighted sums (memory ``memory`` samples) of
+    V X^T, V dE and V V^T give p = (a, b) = (V X^T)^-1 V dE and its covariance
+    s^2 (V X^T)^-1 V V^T (V X^T)^-T, hence c and its information I = 1 / var(c). The residual
+    scale s^2 is robust: each frame's residual under the estimate before it, clipped at
+    ``CLIP``^2 times the scale so far (the change itself is a jump of E that no change of the
+    control explains; unclipped it would dominate s^2 for the whole memory). :meth:`update`
+    reports a fall when, in two frames in a row, I rho^2 >= ``info``, |rho - c| sqrt(I) >=
+    ``t_min`` and 0 < c / rho < ``ratio`` (a fall, of the same sign); it reports the smaller of
+    the two falls (one informative frame is one equation for two parameters).
+
+    The estimate needs the loop to move: in steady state the changes are noise and I ~ 0.1;
+    on the gearbox, after a fall to 0.3 the re-convergence of W gives I ~ 10 - 40 within 3 - 5
+    frames and readings of 0.4 - 0.6 (it under-reads the fall, so the step raised from it stays
+    below the design's). The model has one frame of plant tail: a plant answering over more
+    frames biases it. Frames must span at least a period of the lowest reference frequency.
+    """
+
+    #: residuals are clipped at CLIP x the residual scale, once WARM_UP frames gave one
+    CLIP = 3.0
+    WARM_UP = 3
+
+    def __init__(self, dim: int, memory: float, reg: float, info: float, t_min: float,
+                 ratio: float) -> None:
+        self.dim, self.memory, self.reg = dim, float(memory), float(reg)
+        self.info, self.t_min, self.ratio = float(info), float(t_min), float(ratio)
+        #: the last estimate: (c, information) (None before the first)
+        self.last: tuple[float, float] | None = None
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the statistics and the previous frames (after a rescale of W or a watchdog
+        reset: the next changes start from the new W)."""
+        self._prev: tuple[np.ndarray, np.ndarray] | None = None
+        self._dz: list[np.ndarray] = []
+        self._vx = np.zeros((2, 2))
+        self._vv = np.zeros((2, 2))
+        self._ve = np.zeros(2)
+        self._p: np.ndarray | None = None  # (a, b) after the last frame
+        self._res = self._m = 0.0  # clipped residual energy and its count (scalars)
+        self._frames = 0
+        self._pending: float | None = None  # the last frame's estimate, when it qualified
+        self.last = None
+
+    def update(self, r: np.ndarray, z: np.ndarray, e: np.ndarray, rho: float) -> float | None:
+        """Add one frame: r (N, dim) reference window, z (N, K) modelled control response,
+        e (N, K) error e_w; rho, the loop gain in force. Return the estimate when it acts."""
+        g = r.T @ r
+        g[np.diag_indices_from(g)] += self.reg * float(np.trace(g)) / self.dim + 1e-300
+        with np.errstate(all='ignore'):
+            try:
+                amp = np.linalg.solve(g, r.T @ np.hstack((e, z)))
+            except np.linalg.LinAlgError:
+                return None
+        k = e.shape[1]
+        big_e, big_z = amp[:, :k].ravel(), amp[:, k:].ravel()
+        if not (np.all(np.isfinite(big_e)) and np.all(np.isfinite(big_z))):
+            return None
+        prev, self._prev = self._prev, (big_e, big_z)
+        if prev is None:
+            return None
+        d_e = big_e - prev[0]
+        self._dz = [*self._dz[-2:], big_z - prev[1]]
+        if len(self._dz) < 3:
+            return None
+        x = np.stack((self._dz[2], self._dz[1]))  # regressors dZ_k, dZ_{k-1}
+        v = np.stack((self._dz[1], self._dz[0]))  # instruments dZ_{k-1}, dZ_{k-2}
+        lam = (1.0 - 1.0 / self.memory) ** len(r)
+        # The residual scale, robustly: this frame's residual under the estimate before it,
+        # clipped at CLIP^2 times the scale so far. The change itself is a jump of E that no
+        # change of the control explains (as is a step of the disturbance); unclipped, it would
+        # dominate the scale for the whole memory and hide the re-convergence that follows.
+        if self._p is not None:
+            eps = d_e - x.T @ self._p
+            res = float(eps @ eps)
+            if self._frames >= self.WARM_UP and self._m > 0.0:
+                res = min(res, self.CLIP ** 2 * d_e.size * self._res / self._m)
+            self._res = lam * self._res + res
+            self._m = lam * self._m + d_e.size
+        self._frames += 1
+        for acc, inc in ((self._vx, v @ x.T), (self._vv, v @ v.T), (self._ve, v @ d_e)):
+            acc *= lam
+            acc += inc
+        try:
+            inv = np.linalg.inv(self._vx)
+        except np.linalg.LinAlgError:
+            return None
+        self._p = p = inv @ self._ve
+        c = float(p[0] + p[1])
+        if not (math.isfinite(c) and self._m > 0.0):
+            return None
+        s2 = self._res / self._m
+        var = s2 * float(np.sum(inv @ self._vv @ inv.T))  # 1^T cov 1, c = a + b
+        info = 1.0 / var if var > 0.0 else math.inf
+        self.last = (c, info)
+        pending, self._pending = self._pending, None
+        if (info * rho * rho >= self.info and 0.0 < c / rho < self.ratio
+                and abs(rho - c) * math.sqrt(info) >= self.t_min):
+            # two frames in a row, and the smaller of the two falls: the first informative
+            # frame alone is one equation for two parameters (seen: 0.01 for a fall to 0.3)
+            if pending is not None:
+                return max(c, pending, key=lambda g: g / rho)
+            self._pending = c
         return None
 
 
@@ -324,6 +474,15 @@ class AdaptiveController:
                                             config.gain_track_memory, config.q_reg,
                                             config.gain_track_info, config.gain_track_t,
                                             config.gain_track_band)
+        self._fall: GainFallEstimator | None = None
+        self._fall_hold_until = 0  # no fall acted on before this sample (after a rise)
+        if config.gain_fall:
+            if self._tracker is None:
+                raise ValueError('gain_fall needs gain_track (it rescales W and the step as the '
+                                 'tracker does)')
+            self._fall = GainFallEstimator(self.i * config.taps_q, config.gain_fall_memory,
+                                           config.q_reg, config.gain_fall_info,
+                                           config.gain_fall_t, config.gain_fall_ratio)
         # Identification gate and divergence watchdog (avc_common.supervisor).
         self.gated = bool(config.gate and config.method != 'fxlms')
         self.supervisor = IdentificationSupervisor(config.gate_ratio, config.gate_tau,
@@ -520,21 +679,41 @@ class AdaptiveController:
         return mu / self.loop_gain if self.loop_gain != 1.0 else mu
 
     def _track_gain(self, start: int, r: np.ndarray, s_y: np.ndarray, e_w: np.ndarray) -> None:
-        """Feed the frame to the loop-gain tracker (after the W and Q updates: its rescale acts
-        from the next frame on, in both forms). Only frames wholly in the control phase, from
-        L_s samples after its start (the response to the pre-identification's probe has passed
-        then), while W adapts; a watchdog reset forgets the statistics."""
+        """Feed the frame to the loop-gain tracker and the fall estimator (after the W and Q
+        updates: a rescale acts from the next frame on, in both forms). Only frames wholly in
+        the control phase, from L_s samples after its start (the response to the
+        pre-identification's probe has passed then), while W adapts; a watchdog reset forgets
+        the statistics. A rise or reversal takes precedence over a fall in the same frame."""
         sup = self.supervisor
+        fall = self._fall
         if (self.gated and sup.any_fired) or self._guard_fired:
             self._tracker.reset()
+            if fall is not None:
+                fall.reset()
             return
         if start < self.config.adapt_after + self.taps_s or (self.gated and not sup.any_open):
             return
+        c = None
+        if fall is not None:
+            if self.samples - len(r) < self._fall_hold_until:
+                fall.reset()  # after a rise: the ringing loop is no measurement of a fall
+            else:
+                c = fall.update(r, s_y, e_w, self.loop_gain)
         rho = self._tracker.update(r, s_y, e_w)
-        if rho is None:
-            return
+        if rho is not None:
+            self._rescale(rho)
+            if fall is not None:
+                fall.reset()
+                self._fall_hold_until = self.samples + round(self.config.gain_fall_hold)
+        elif c is not None:
+            # a single step falls at most 10x; the next frames' estimate may take it further
+            self._rescale(math.copysign(max(abs(c), 0.1 * abs(self.loop_gain)), c))
+            fall.reset()
+
+    def _rescale(self, rho: float) -> None:
+        """The loop gain is now rho: W was designed for the old one, and y / rho_new * rho_old
+        gives the same S * y again; the W step becomes mu_w / rho."""
         rho = math.copysign(min(max(abs(rho), 1e-3), 1e3), rho)  # a dead actuator: bounded
-        # W was designed for the old gain: y / rho_new * rho_old gives the same S * y again
         self.w *= self.loop_gain / rho
         self.loop_gain = self._tracker.rho = rho
         self.gain_events.append((self.samples, rho))

@@ -38,6 +38,11 @@ control section; bench/gearbox_control.py; test/test_gearbox_closed_loop.py):
   a change of the actuators' force constant by x 3 or a reversal makes W diverge within ~10
   frames; the controller estimates the common gain of the secondary path relative to S_hat
   from the control's own transient and rescales W and its step (docs/ALGORITHM.md);
+* the fall of the loop gain ('modified': controller gain_fall, with gain_track): after a fall
+  of the force constant (x 0.3) the loop stays stable, but at 0.3 of its gain the f_m line,
+  cancelled into the sensor noise, is not held; an instrumental-variable estimate from the
+  frame-to-frame changes of the harmonic amplitudes measures the fall from the re-convergence
+  and rescales W and its step as the tracker does for a rise (docs/ALGORITHM.md);
 * divergence watchdog without the gate ('modified': controller watchdog_ungated): the 1 s
   pre-identified S_hat of some seeds (4, 9) overestimates S at f_m, whose loop gain is then
   1.7-2.1 (unstable above ~1.6); when P(e_w) over 0.2 s exceeds 3x its slow (1 s) reference,
@@ -115,6 +120,8 @@ def gearbox_run_config(**overrides: Any) -> RunConfig:
     plant = gearbox_plant_options()
     plant.update(overrides.pop('plant_options', {}) or {})
     controller.update(overrides.pop('controller_options', {}) or {})
+    # the fall estimate rescales through the tracker: on with it unless given
+    controller.setdefault('gain_fall', bool(controller['gain_track']))
     identifier.update(overrides.pop('identifier_options', {}) or {})
     cfg = RunConfig(plant='gearbox', method=method, fs=10_000.0, frame=GEARBOX_FRAME,
                     duration_s=2.0, preid_s=GEARBOX_PREID_S if online else 0.0, seed=0,

@@ -53,6 +53,9 @@ class LoopParams:
     gain_track_info: float = 10.0
     gain_track_t: float = 5.0
     gain_track_band: float = 2.0
+    # (The fall estimate, gain_fall, works on the harmonic amplitudes of whole frames: there is
+    # no per-sample form of it, and this loop refuses it.)
+    gain_fall: bool = False
     # Divergence watchdog without the gate (AdaptiveController._guard_frame): P(e_w) over
     # watchdog_tau against watchdog_ref_factor x a slow reference; W reset, step backed off.
     watchdog_ungated: bool = False
@@ -100,6 +103,8 @@ def run_loop(p: LoopParams, x: np.ndarray, d: np.ndarray, s_true: np.ndarray,
     :return: e, e_w, y, v (T, .), the final w, q, s_hat, gain_events [(sample + 1, rho)] and
         guard_events [(sample + 1, W step scale)] (the ungated watchdog's resets).
     """
+    if p.gain_fall:
+        raise ValueError('gain_fall has no per-sample form (it needs whole frames)')
     t_len, n_ref = x.shape
     n_err = d.shape[1]
     n_act = s_true.shape[1]
@@ -292,7 +297,7 @@ def run_loop(p: LoopParams, x: np.ndarray, d: np.ndarray, s_true: np.ndarray,
                 s2 = max(res, 0.0) / max(t_m - nq * n_err - 1.0, 1.0)
                 info = den / s2 if s2 > 0.0 else np.inf
                 ratio = rho_est / rho
-                if (info >= p.gain_track_info
+                if (info * rho * rho >= p.gain_track_info
                         and abs(rho_est - rho) * np.sqrt(info) >= p.gain_track_t
                         and (ratio > p.gain_track_band or ratio < -1.0 / p.gain_track_band)):
                     rho_est = np.copysign(min(max(abs(rho_est), 1e-3), 1e3), rho_est)

@@ -4,8 +4,10 @@ bench/fir_robustness_scan.py runs the same over 10 seeds and at N = 1.
 
 On the gearbox (issue 7, acceptance item 2): the default configuration with the actuators'
 force constant x 0.3 or x 3 at 2 s of control does not diverge and is back above 20 / 30 / 20 dB
-at f_m / 2 f_m / 3 f_m within 2 s (the speed-step criterion of ``./avc demo``); without the
-loop-gain tracking the x 3 diverges. bench/gearbox_gain_step.py runs 10 seeds."""
+at f_m / 2 f_m / 3 f_m within 2 s (the speed-step criterion of ``./avc demo``); the loop gain is
+rescaled once, up (the tracker) or down (the fall estimate); without the loop-gain tracking the
+x 3 diverges, without the fall estimate the x 0.3 leaves 2 f_m below its level.
+bench/gearbox_gain_step.py runs 10 seeds."""
 
 from __future__ import annotations
 
@@ -82,11 +84,22 @@ def test_gearbox_reconverges_after_an_actuator_gain_change(change: str, seed: in
     msg += f', after {after.round(1).tolist()}, re-converged after {t} s, loop gain ' \
            f'{res.loop_gain_events}'
     assert t is not None and t <= 2.0, msg
-    if change == 'gain3':  # tracked: one rescale within a few frames of the change
-        (k, rho), = res.loop_gain_events
+    (k, rho), = res.loop_gain_events  # one rescale within a few frames of the change
+    if change == 'gain3':  # the tracker
         assert 0 < k / res.fs - CHANGE_AT_S < 0.1 and 2.4 < rho < 4.5, msg
-    else:  # a fall of the loop gain is left to the (stable, slower) loop
-        assert res.loop_gain_events == [], msg
+    else:  # the fall estimate: it under-reads a fall to 0.3 (the step stays below the design's)
+        assert 0 < k / res.fs - CHANGE_AT_S < 0.2 and 0.3 < rho < 0.7, msg
+
+
+def test_gearbox_fall_without_the_fall_estimate() -> None:
+    # seed 0, x 0.3: the loop is left at 0.3 of its gain; it re-converges (stable), more slowly
+    # (1.45 s against 0.85 s) and with 2 f_m well below its level before (49 against 56 dB)
+    res = gearbox_gain_step('gain0.3', 0, controller_options={'gain_fall': False})
+    assert not res.diverged and res.loop_gain_events == []
+    a = round(CHANGE_AT_S * res.fs)
+    before = spectra.attenuation_db(res.e[:a], res.d[:a], res.fs, F_M, (1, 2, 3), 0.5)
+    after = spectra.attenuation_db(res.e, res.d, res.fs, F_M, (1, 2, 3), 0.5)
+    assert np.min(after[1]) < np.min(before[1]) - 5.0, (before.round(1), after.round(1))
 
 
 @pytest.mark.filterwarnings('ignore::RuntimeWarning')  # ||W|| overflows: it does diverge
