@@ -321,13 +321,16 @@ class GainFallEstimator:
     def update(self, r: np.ndarray, z: np.ndarray, e: np.ndarray, rho: float) -> float | None:
         """Add one frame: r (N, dim) reference window, z (N, K) modelled control response,
         e (N, K) error e_w; rho, the loop gain in force. Return the estimate when it acts."""
+        with np.errstate(all='ignore'):  # a diverged run overflows: no estimate then
+            return self._update(r, z, e, rho)
+
+    def _update(self, r: np.ndarray, z: np.ndarray, e: np.ndarray, rho: float) -> float | None:
         g = r.T @ r
         g[np.diag_indices_from(g)] += self.reg * float(np.trace(g)) / self.dim + 1e-300
-        with np.errstate(all='ignore'):
-            try:
-                amp = np.linalg.solve(g, r.T @ np.hstack((e, z)))
-            except np.linalg.LinAlgError:
-                return None
+        try:
+            amp = np.linalg.solve(g, r.T @ np.hstack((e, z)))
+        except np.linalg.LinAlgError:
+            return None
         k = e.shape[1]
         big_e, big_z = amp[:, :k].ravel(), amp[:, k:].ravel()
         if not (np.all(np.isfinite(big_e)) and np.all(np.isfinite(big_z))):
