@@ -8,10 +8,10 @@ start-up takes about 1.4 s) the force constant of both GMAs is multiplied by a f
 (``RunConfig.change``: 'gain0.3', 'gain3', 'sign-flip' = -1; GearboxPlant
 ``actuator_gain_steps``, applied on its exact sample). The controller's loop-gain tracking
 (``gain_track``, on in this configuration) rescales W and its step when it finds the gain grown
-or reversed, its fall estimate (``gain_fall``, on too) when it finds it fallen; the ungated
-divergence watchdog (``watchdog_ungated``, on too) resets W and halves
-its step when the error power runs away. The row 'none' is the same run without a change (its
-windows as if the change came at ``change_at_s``). Per run:
+or reversed, its fall estimate (``gain_fall``, on too) when it finds it fallen, sized by the
+level meter (``gain_fall_level``); the ungated divergence watchdog (``watchdog_ungated``, on
+too) resets W and halves its step when the error power runs away. The row 'none' is the same
+run without a change (its windows as if the change came at ``change_at_s``). Per run:
 
 * ``diverged``: the pipeline's divergence (|e| > 1000 max |d| or non-finite), the drive at the
   actuator force limit (200 N), or the error's rms over the last 0.5 s above 1.1 x the
@@ -41,7 +41,7 @@ windows as if the change came at ``change_at_s``). Per run:
 
     OPENBLAS_NUM_THREADS=1 ./avc python bench/gearbox_gain_step.py [--seeds 10]
         [--change none --change gain0.3 --change gain3 --change sign-flip] [--no-gain-track]
-        [--no-gain-fall] [--no-watchdog]
+        [--no-gain-fall] [--no-fall-level] [--no-watchdog]
 
 prints a table (median / worst over the seeds) and writes bench/out/gearbox_gain_step.json.
 ``gearbox_gain_step_runs(change, seeds)`` is the function other benches import.
@@ -254,6 +254,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--no-gain-fall', action='store_true',
                    help='without the fall estimate of the loop gain (the tracker acts on rises '
                    'and reversals only, the configuration before it)')
+    p.add_argument('--no-fall-level', action='store_true',
+                   help='a fall sized by the fall estimate\'s own reading, not by the level '
+                   'meter (the configuration before it)')
     p.add_argument('--no-watchdog', action='store_true',
                    help='without the ungated divergence watchdog (the configuration before it)')
     p.add_argument('--out', default=None,
@@ -264,12 +267,15 @@ def main(argv: list[str] | None = None) -> int:
         ctl['gain_track'] = False
     if args.no_gain_fall:
         ctl['gain_fall'] = False
+    if args.no_fall_level:
+        ctl['gain_fall_level'] = False
     if args.no_watchdog:
         ctl['watchdog_ungated'] = False
     overrides: dict[str, Any] = {'controller_options': ctl} if ctl else {}
     if args.out is None:
         suffix = ''.join(s for s, on in (('_no_gain_track', args.no_gain_track),
                                          ('_no_gain_fall', args.no_gain_fall),
+                                         ('_no_fall_level', args.no_fall_level),
                                          ('_no_watchdog', args.no_watchdog)) if on)
         args.out = str(OUT / f'gearbox_gain_step{suffix}.json')
     changes = args.change or [NO_CHANGE, *CHANGES]
@@ -282,6 +288,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f'gearbox, default configuration (modified)'
           f'{", without the loop-gain tracking" if args.no_gain_track else ""}'
           f'{", without the fall estimate" if args.no_gain_fall else ""}'
+          f'{", falls sized by the estimate" if args.no_fall_level else ""}'
           f'{", without the divergence watchdog" if args.no_watchdog else ""}, actuator gain '
           f'change at {CHANGE_AT_S} s of {DURATION_S} s of control, seeds 0..{args.seeds - 1}; '
           'attenuation [dB] f_m / 2 f_m / 3 f_m, smaller of s3/s4: median (worst) over the runs '

@@ -44,6 +44,7 @@ form keeps only the upper triangle of the LS matrix R up to date.
 
 from __future__ import annotations
 
+import collections
 import math
 from dataclasses import dataclass
 
@@ -160,6 +161,11 @@ class ControllerConfig:
                                   'reversal [samples]: the loop is then near its margin and '
                                   'rings, which the fall model misreads', lo=0.0, hi=1e9,
                                   read_only=True)
+    gain_fall_level: bool = param(True, 'size a fall the estimate finds by the level meter '
+                                  '(LoopGainMeter): the loop gain along the control after the '
+                                  'change over the gain before it, from the disturbance measured '
+                                  'at W = 0; the estimate\'s own reading when the meter has no '
+                                  'trusted frames (e.g. after a speed change)', read_only=True)
 
 
 class LoopGainTracker:
@@ -325,16 +331,11 @@ class GainFallEstimator:
             return self._update(r, z, e, rho)
 
     def _update(self, r: np.ndarray, z: np.ndarray, e: np.ndarray, rho: float) -> float | None:
-        g = r.T @ r
-        g[np.diag_indices_from(g)] += self.reg * float(np.trace(g)) / self.dim + 1e-300
-        try:
-            amp = np.linalg.solve(g, r.T @ np.hstack((e, z)))
-        except np.linalg.LinAlgError:
+        amp = harmonic_amplitudes(r, np.hstack((e, z)), self.reg)
+        if amp is None:
             return None
         k = e.shape[1]
         big_e, big_z = amp[:, :k].ravel(), amp[:, k:].ravel()
-        if not (np.all(np.isfinite(big_e)) and np.all(np.isfinite(big_z))):
-            return None
         prev, self._prev = self._prev, (big_e, big_z)
         if prev is None:
             return None
@@ -381,6 +382,123 @@ class GainFallEstimator:
                 return max(c, pending, key=lambda g: g / rho)
             self._pending = c
         return None
+
+
+class LoopGainMeter:
+    """Level meter of the loop gain along the control, from the disturbance measured at W = 0.
+
+    Why: :class:`GainFallEstimator` finds a fall of the loop gain reliably but reads its size
+    from the frame-to-frame changes, relative to S_hat: on the gearbox it reads 0.41 - 0.61
+    after x 0.3, and the loop before the change ran at 1.3 - 1.6 times S_hat's gain along W
+    (docs/ALGORITHM.md). What the W step was designed for is the gain the loop had; the fall
+    to act on is the ratio of the gain after the change to that.
+
+    The model, per frame: E, Z, the least-squares amplitudes on the reference window r of the
+    error e_w and of the steady-state response Z of the frame's W through S_hat (the filtered
+    references times W: the response W would give if it held, free of the frame's transient),
+    obey E = P + g Z, with P the disturbance's amplitudes (measured as the mean of E over the
+    frames at W = 0 before the first active one: the pre-identification) and g the loop gain
+    along the control, g = <E - P, Z> / |Z|^2. The relation holds while P does: the frame is
+    trusted when the part of E - P that g Z does not explain is at most ``RESIDUAL`` |P| (on
+    the gearbox 0.2 - 0.35 in steady state, after gain changes and reversals; 1 - 70 after a
+    speed step, which changes P) and |Z| >= ``MIN_CONTROL`` |P|. :meth:`fall` gives the
+    median of the last ``POST`` frames' g over the median of the frames ``REF`` back, both
+    trusted, or None. It does not detect: it sizes a fall the estimator found (which acts
+    ~7 frames after the change, so the reference frames precede it).
+    """
+
+    #: P: exponentially weighted mean of E over the idle frames, memory in frames
+    P_MEMORY = 20.0
+    #: idle frames needed before P is used
+    MIN_IDLE = 10
+    #: trusted frames: unexplained part of E - P at most RESIDUAL |P|, control >= MIN_CONTROL |P|
+    RESIDUAL = 0.6
+    MIN_CONTROL = 0.1
+    #: the reference: frames REF[0] .. REF[1] - 1 back (at least REF_MIN trusted); the reading:
+    #: the last POST frames (all trusted)
+    REF = (15, 40)
+    REF_MIN = 10
+    POST = 4
+
+    def __init__(self, dim: int, reg: float) -> None:
+        self.dim, self.reg = dim, float(reg)
+        self._p: np.ndarray | None = None  # P, the disturbance's amplitudes
+        self._p_norm = 0.0
+        self._idle = 0.0  # weight of the idle frames in P
+        self._active = False  # an active frame (W != 0) was seen: P is final
+        self._gains: collections.deque[float] = collections.deque(maxlen=self.REF[1])
+        #: the last frame's (g, trusted) (None before the first active frame with P)
+        self.last: tuple[float, bool] | None = None
+
+    @property
+    def ready(self) -> bool:
+        """P is measured (enough idle frames before the first active one)."""
+        return self._p is not None and self._idle >= self.MIN_IDLE and self._p_norm > 0.0
+
+    def forget(self) -> None:
+        """Forget the frames' gains (after a rescale acted on them); P is kept."""
+        self._gains.clear()
+
+    @property
+    def settling(self) -> bool:
+        """P is measured but the frames since the start of control or the last
+        :meth:`forget` do not reach back to the reference yet."""
+        return self.ready and len(self._gains) < self.REF[1]
+
+    def update(self, r: np.ndarray, z: np.ndarray, e: np.ndarray, idle: bool) -> None:
+        """Add one frame: r (N, dim) reference window, z (N, K) steady-state response of the
+        frame's W through S_hat, e (N, K) error e_w; ``idle``: W was zero in the frame."""
+        with np.errstate(all='ignore'):  # a diverged run overflows: no reading then
+            self._update(r, z, e, idle)
+
+    def _update(self, r: np.ndarray, z: np.ndarray, e: np.ndarray, idle: bool) -> None:
+        amp = harmonic_amplitudes(r, np.hstack((e, z)), self.reg)
+        if amp is None:
+            return
+        k = e.shape[1]
+        big_e, big_z = amp[:, :k].ravel(), amp[:, k:].ravel()
+        if idle and not self._active:
+            a = 1.0 - 1.0 / self.P_MEMORY
+            self._p = big_e.copy() if self._p is None else a * self._p + (1.0 - a) * big_e
+            self._idle += 1.0
+            self._p_norm = float(np.linalg.norm(self._p))
+            return
+        self._active = True
+        if not self.ready:
+            return
+        zz = float(big_z @ big_z)
+        d = big_e - self._p
+        g = float(d @ big_z) / zz if zz > 0.0 else math.nan
+        trusted = bool(math.isfinite(g)
+                       and math.sqrt(zz) >= self.MIN_CONTROL * self._p_norm
+                       and float(np.linalg.norm(d - g * big_z)) <= self.RESIDUAL * self._p_norm)
+        self.last = (g, trusted)
+        self._gains.append(g if trusted else math.nan)
+
+    def fall(self) -> float | None:
+        """The loop gain of the last POST frames relative to the frames REF back (a ratio), or
+        None without enough trusted frames."""
+        gains = list(self._gains)
+        if len(gains) < self.REF[1]:
+            return None
+        post = gains[-self.POST:]
+        ref = [g for g in gains[:self.REF[1] - self.REF[0]] if math.isfinite(g)]
+        if not all(math.isfinite(g) for g in post) or len(ref) < self.REF_MIN:
+            return None
+        g_ref = float(np.median(ref))
+        return float(np.mean(post)) / g_ref if g_ref > 0.0 else None
+
+
+def harmonic_amplitudes(r: np.ndarray, y: np.ndarray, reg: float) -> np.ndarray | None:
+    """Least-squares amplitudes (dim, C) of the columns of y (N, C) on the reference window
+    r (N, dim), ridge ``reg`` x tr(r^T r) / dim; None when singular or not finite."""
+    g = r.T @ r
+    g[np.diag_indices_from(g)] += reg * float(np.trace(g)) / r.shape[1] + 1e-300
+    try:
+        amp = np.linalg.solve(g, r.T @ y)
+    except np.linalg.LinAlgError:
+        return None
+    return amp if np.all(np.isfinite(amp)) else None
 
 
 @dataclass(frozen=True)
@@ -486,6 +604,13 @@ class AdaptiveController:
             self._fall = GainFallEstimator(self.i * config.taps_q, config.gain_fall_memory,
                                            config.q_reg, config.gain_fall_info,
                                            config.gain_fall_t, config.gain_fall_ratio)
+        # the size of a fall the estimator finds: LoopGainMeter, on the steady-state response
+        # of each frame's W (self._z_w, computed before the W update)
+        self._meter: LoopGainMeter | None = None
+        self._z_w = np.zeros((0, self.k))
+        self._w_idle = True
+        if config.gain_fall and config.gain_fall_level:
+            self._meter = LoopGainMeter(self.i * config.taps_q, config.q_reg)
         # Identification gate and divergence watchdog (avc_common.supervisor).
         self.gated = bool(config.gate and config.method != 'fxlms')
         self.supervisor = IdentificationSupervisor(config.gate_ratio, config.gate_tau,
@@ -572,6 +697,8 @@ class AdaptiveController:
         cfg = self.config
         n = len(e)
         start, self.samples = self.samples, self.samples + n
+        if self._meter is not None:
+            self._steady_response(self._xf_line.window(), 0)
         eps = e_w if cfg.method == 'modified' else e
         rows = self._supervise(e, e_w, e_s) if self.gated else None
         gfire = self._guard_frame(start, e_w) if self.guarded else False
@@ -688,7 +815,9 @@ class AdaptiveController:
         pre-identification's probe has passed then), while W adapts; a watchdog reset forgets
         the statistics. A rise or reversal takes precedence over a fall in the same frame."""
         sup = self.supervisor
-        fall = self._fall
+        fall, meter = self._fall, self._meter
+        if meter is not None:
+            meter.update(r, self._z_w, e_w, self._w_idle)
         if (self.gated and sup.any_fired) or self._guard_fired:
             self._tracker.reset()
             if fall is not None:
@@ -709,9 +838,43 @@ class AdaptiveController:
                 fall.reset()
                 self._fall_hold_until = self.samples + round(self.config.gain_fall_hold)
         elif c is not None:
-            # a single step falls at most 10x; the next frames' estimate may take it further
-            self._rescale(math.copysign(max(abs(c), 0.1 * abs(self.loop_gain)), c))
+            c = self._size_fall(c)
+            if c is not None:
+                # a single step falls at most 10x; the next frames' estimate may take it further
+                self._rescale(math.copysign(max(abs(c), 0.1 * abs(self.loop_gain)), c))
             fall.reset()
+
+    def _size_fall(self, c: float) -> float | None:
+        """The loop gain to rescale to after the fall estimate found one at c: the level
+        meter's ratio times rho when it has one (None: it finds no fall, or it is still
+        settling after the start of control or a rescale, whose frames are no reference);
+        c itself without a meter or without trusted frames (after a change of P)."""
+        meter = self._meter
+        if meter is None:
+            return c
+        if meter.settling:
+            return None
+        ratio = meter.fall()
+        if ratio is None:
+            return c
+        if not 0.0 < ratio < self.config.gain_fall_ratio:
+            return None
+        return self.loop_gain * ratio
+
+    def _steady_response(self, xf: np.ndarray, channel_axis: int) -> None:
+        """Before the W update: self._z_w (N, K), the response the frame's W gives through
+        S_hat if it held (sum over j, i, l of W[j, i, l] xf[k, j, i](n - l)), and whether W
+        was zero, for the level meter. ``xf``: the frame's filtered references, (N, K J I, L_w)
+        (numpy form, channel_axis 0 after the sample axis) or (K J I, N, L_w) (kernel form)."""
+        n_ji = self.j * self.i
+        w = self.w.reshape(n_ji, -1)
+        if channel_axis == 0:
+            xf4 = xf.reshape(len(xf), self.k, n_ji, -1)
+            self._z_w = np.einsum('nkcl,cl->nk', xf4, w)
+        else:
+            xf4 = xf.reshape(self.k, n_ji, xf.shape[1], -1)
+            self._z_w = np.einsum('kcnl,cl->nk', xf4, w)
+        self._w_idle = not np.any(self.w)
 
     def _rescale(self, rho: float) -> None:
         """The loop gain is now rho: W was designed for the old one, and y / rho_new * rho_old
@@ -720,6 +883,8 @@ class AdaptiveController:
         self.w *= self.loop_gain / rho
         self.loop_gain = self._tracker.rho = rho
         self.gain_events.append((self.samples, rho))
+        if self._meter is not None:
+            self._meter.forget()  # the gains before it are no reference for the next fall
 
     def _control_fast(self, x: np.ndarray, s_hat: np.ndarray) -> ControlOutput:
         """control() by the kernels (same arithmetic as the numpy form)."""
@@ -758,6 +923,11 @@ class AdaptiveController:
         leak_w = (1.0 - cfg.mu_w * cfg.leak_w) ** (n - first) if cfg.leak_w else 1.0
         leak_q = (1.0 - cfg.mu_q * cfg.leak_q) ** n if cfg.leak_q else 1.0
         guarded = self.guarded
+        if self._meter is not None:
+            fe, taps_w = self._fe, cfg.taps_w  # xf[t, c, l] = fe[c, h + t - l]
+            h = fe.shape[1] - n
+            win = np.lib.stride_tricks.sliding_window_view(fe, taps_w, axis=1)
+            self._steady_response(win[:, h - taps_w + 1:h - taps_w + 1 + n, ::-1], 1)
         fires, starts, gfire = kernels.controller_update(
             e, e_w, e_s, self.gated, sup._state, sup._flags,
             (1.0 - 1.0 / sup.tau) ** n if self.gated else 1.0, sup.ratio,

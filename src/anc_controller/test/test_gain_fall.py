@@ -8,7 +8,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from anc_controller.fxlms import AdaptiveController, ControllerConfig, GainFallEstimator
+from anc_controller.fxlms import (
+    AdaptiveController,
+    ControllerConfig,
+    GainFallEstimator,
+    LoopGainMeter,
+)
 
 FRAME = 100
 OMEGAS = (0.2, 0.45)  # rad/sample: 3.2 and 7.2 periods per frame
@@ -21,11 +26,14 @@ def estimator(memory: float = 1500.0) -> GainFallEstimator:
 
 
 def closed_loop(gains: list[tuple[int, float]], frames: int, noise: float = 0.05,
-                loop_gain: float = 1.0, seed: int = 0):
+                loop_gain: float = 1.0, seed: int = 0, idle: int = 0,
+                disturbance: tuple[int, float] = (0, 0.0)):
     """Yield (frame, r, z, e) of a loop with two tones, e = d + c S * y + noise, z = y = W r,
     W <- W - mu r^T e at a per-frame loop gain ``loop_gain`` for c = 1 on the first tone; the
     plant S answers a change of the control in part (TAIL) in the next frame, as the gearbox,
-    whose response is longer than S_hat. ``gains``: (frame, c) from that frame on."""
+    whose response is longer than S_hat. ``gains``: (frame, c) from that frame on; W = 0 for
+    the first ``idle`` frames (the pre-identification); ``disturbance``: (frame, phase shift
+    [rad]) of the disturbance from that frame on (a change of the operating point)."""
     rng = np.random.default_rng(seed)
     mu = loop_gain / (FRAME / 2.0)
     w = w_prev = np.zeros(4)
@@ -37,12 +45,14 @@ def closed_loop(gains: list[tuple[int, float]], frames: int, noise: float = 0.05
         phase = t * np.asarray(OMEGAS)[None, :]
         amp = np.asarray(AMPLITUDES)
         r = np.hstack((amp * np.cos(phase), amp * np.sin(phase)))
-        d = np.cos(phase + 0.6) @ np.array([0.8, 0.5])
+        shift = disturbance[1] if k >= disturbance[0] else 0.0
+        d = np.cos(phase + 0.6 + shift) @ np.array([0.8, 0.5])
         z = r @ w
         e = d + c * ((1.0 - TAIL) * z + TAIL * (r @ w_prev)) + noise * rng.standard_normal(FRAME)
         yield k, r, z[:, None], e[:, None]
         w_prev = w
-        w = w - mu * (r.T @ e)
+        if k >= idle:
+            w = w - mu * (r.T @ e)
 
 
 def run_estimator(gains: list[tuple[int, float]], frames: int, **kw):
@@ -107,3 +117,34 @@ def test_the_closed_loop_bias_of_a_plain_fit_is_avoided() -> None:
 def test_needs_the_tracker() -> None:
     with pytest.raises(ValueError, match='gain_fall needs gain_track'):
         AdaptiveController(ControllerConfig(gain_fall=True), 2, 1, 1, 8)
+
+
+def run_meter(gains: list[tuple[int, float]], frames: int, **kw) -> list[tuple[float | None, bool]]:
+    """Feed the loop (20 idle frames first) to a level meter: per frame, (fall(), settling)."""
+    meter = LoopGainMeter(4, reg=1e-9)
+    out = []
+    for _, r, z, e in closed_loop(gains, frames, idle=20, **kw):
+        meter.update(r, z, e, idle=not np.any(z))
+        out.append((meter.fall(), meter.settling))
+    return out
+
+
+def test_level_meter_sizes_a_fall_from_the_disturbance_at_w_zero() -> None:
+    # W = 0 for 20 frames gives P; then g = <E - P, Z> / |Z|^2 per frame. The reference needs
+    # 40 frames of control (settling); a fall to 0.3 reads 0.3 within a few frames, as the
+    # plant's tail (TAIL of a frame's control in the next) has passed
+    out = run_meter([(100, 0.3)], 130)
+    assert out[20 + 38][1] and out[20 + 38][0] is None
+    assert not out[20 + 40][1]
+    before = [f for f, _ in out[61:100]]
+    assert all(f is not None and abs(f - 1.0) < 0.05 for f in before), before
+    after = out[105][0]
+    assert after is not None and abs(after - 0.3) < 0.03, after
+
+
+def test_level_meter_distrusts_a_changed_disturbance() -> None:
+    # a change of the disturbance (another operating point) breaks E = P + g Z: the frames are
+    # not trusted and the meter gives no reading, rather than a false fall
+    out = run_meter([], 130, disturbance=(100, 1.5))
+    assert out[99][0] is not None
+    assert all(f is None for f, _ in out[100:]), out[100:]

@@ -87,8 +87,24 @@ def test_gearbox_reconverges_after_an_actuator_gain_change(change: str, seed: in
     (k, rho), = res.loop_gain_events  # one rescale within a few frames of the change
     if change == 'gain3':  # the tracker
         assert 0 < k / res.fs - CHANGE_AT_S < 0.1 and 2.4 < rho < 4.5, msg
-    else:  # the fall estimate: it under-reads a fall to 0.3 (the step stays below the design's)
-        assert 0 < k / res.fs - CHANGE_AT_S < 0.2 and 0.3 < rho < 0.7, msg
+    else:  # the fall estimate, sized by the level meter: the gain fell to 0.3 of the loop's
+        assert 0 < k / res.fs - CHANGE_AT_S < 0.2 and 0.2 < rho < 0.4, msg
+
+
+def test_gearbox_fall_sized_by_the_level_meter() -> None:
+    # seed 3, x 0.3: the estimate's own reading (0.52) leaves the W step at 0.6 of the rate the
+    # loop had (it ran at 1.45 x S_hat's gain along W) and the f_m line ends at 16.9 dB; sized
+    # by the level meter (the gain after over the gain before: 0.28) it ends at 21.1 dB
+    runs = {level: gearbox_gain_step('gain0.3', 3, controller_options={'gain_fall_level': level})
+            for level in (True, False)}
+    for level, res in runs.items():
+        assert not res.diverged and len(res.loop_gain_events) == 1, (level, res.loop_gain_events)
+    (_, rho), = runs[True].loop_gain_events
+    (_, rho_own), = runs[False].loop_gain_events
+    assert 0.2 < rho < 0.35 and rho_own > 0.45, (rho, rho_own)
+    f_m = {level: spectra.attenuation_db(res.e, res.d, res.fs, F_M, (1,), 0.5).min()
+           for level, res in runs.items()}
+    assert f_m[True] >= 20.0 > f_m[False], f_m
 
 
 def test_gearbox_fall_without_the_fall_estimate() -> None:
