@@ -302,9 +302,9 @@ class GainFallEstimator:
     CLIP = 3.0
     WARM_UP = 3
 
-    def __init__(self, dim: int, memory: float, reg: float, info: float, t_min: float,
+    def __init__(self, memory: float, reg: float, info: float, t_min: float,
                  ratio: float) -> None:
-        self.dim, self.memory, self.reg = dim, float(memory), float(reg)
+        self.memory, self.reg = float(memory), float(reg)
         self.info, self.t_min, self.ratio = float(info), float(t_min), float(ratio)
         #: the last estimate: (c, information) (None before the first)
         self.last: tuple[float, float] | None = None
@@ -402,9 +402,10 @@ class LoopGainMeter:
     trusted when the part of E - P that g Z does not explain is at most ``RESIDUAL`` |P| (on
     the gearbox 0.2 - 0.35 in steady state, after gain changes and reversals; 1 - 70 after a
     speed step, which changes P) and |Z| >= ``MIN_CONTROL`` |P|. :meth:`fall` gives the
-    median of the last ``POST`` frames' g over the median of the frames ``REF`` back, both
-    trusted, or None. It does not detect: it sizes a fall the estimator found (which acts
-    ~7 frames after the change, so the reference frames precede it).
+    mean of the last ``POST`` frames' g (two frames of 3.5 f_m periods alternate in their
+    leakage) over the median of the frames ``REF`` back, both trusted, or None. It does not
+    detect: it sizes a fall the estimator found (which acts ~7 frames after the change, so the
+    reference frames precede it).
     """
 
     #: P: exponentially weighted mean of E over the idle frames, memory in frames
@@ -420,20 +421,18 @@ class LoopGainMeter:
     REF_MIN = 10
     POST = 4
 
-    def __init__(self, dim: int, reg: float) -> None:
-        self.dim, self.reg = dim, float(reg)
-        self._p: np.ndarray | None = None  # P, the disturbance's amplitudes
+    def __init__(self, reg: float) -> None:
+        self.reg = float(reg)
+        self._p = np.zeros(0)  # P, the disturbance's amplitudes
         self._p_norm = 0.0
-        self._idle = 0.0  # weight of the idle frames in P
+        self._idle = 0  # idle frames in P
         self._active = False  # an active frame (W != 0) was seen: P is final
         self._gains: collections.deque[float] = collections.deque(maxlen=self.REF[1])
-        #: the last frame's (g, trusted) (None before the first active frame with P)
-        self.last: tuple[float, bool] | None = None
 
     @property
     def ready(self) -> bool:
         """P is measured (enough idle frames before the first active one)."""
-        return self._p is not None and self._idle >= self.MIN_IDLE and self._p_norm > 0.0
+        return self._idle >= self.MIN_IDLE and self._p_norm > 0.0
 
     def forget(self) -> None:
         """Forget the frames' gains (after a rescale acted on them); P is kept."""
@@ -459,8 +458,8 @@ class LoopGainMeter:
         big_e, big_z = amp[:, :k].ravel(), amp[:, k:].ravel()
         if idle and not self._active:
             a = 1.0 - 1.0 / self.P_MEMORY
-            self._p = big_e.copy() if self._p is None else a * self._p + (1.0 - a) * big_e
-            self._idle += 1.0
+            self._p = big_e.copy() if not self._idle else a * self._p + (1.0 - a) * big_e
+            self._idle += 1
             self._p_norm = float(np.linalg.norm(self._p))
             return
         self._active = True
@@ -472,7 +471,6 @@ class LoopGainMeter:
         trusted = bool(math.isfinite(g)
                        and math.sqrt(zz) >= self.MIN_CONTROL * self._p_norm
                        and float(np.linalg.norm(d - g * big_z)) <= self.RESIDUAL * self._p_norm)
-        self.last = (g, trusted)
         self._gains.append(g if trusted else math.nan)
 
     def fall(self) -> float | None:
@@ -499,6 +497,14 @@ def harmonic_amplitudes(r: np.ndarray, y: np.ndarray, reg: float) -> np.ndarray 
     except np.linalg.LinAlgError:
         return None
     return amp if np.all(np.isfinite(amp)) else None
+
+
+def _line_window(ext: np.ndarray, taps: int, n: int) -> np.ndarray:
+    """(n, C, taps) window of a kernel-form line ``ext`` (C, taps - 1 + n, history then the
+    frame): [t, c, l] = ext[c, h + t - l], h = taps - 1 (a view)."""
+    h = ext.shape[1] - n
+    win = np.lib.stride_tricks.sliding_window_view(ext, taps, axis=1)
+    return win[:, h - taps + 1:h - taps + 1 + n, ::-1].transpose(1, 0, 2)
 
 
 @dataclass(frozen=True)
@@ -601,16 +607,16 @@ class AdaptiveController:
             if self._tracker is None:
                 raise ValueError('gain_fall needs gain_track (it rescales W and the step as the '
                                  'tracker does)')
-            self._fall = GainFallEstimator(self.i * config.taps_q, config.gain_fall_memory,
-                                           config.q_reg, config.gain_fall_info,
-                                           config.gain_fall_t, config.gain_fall_ratio)
+            self._fall = GainFallEstimator(config.gain_fall_memory, config.q_reg,
+                                           config.gain_fall_info, config.gain_fall_t,
+                                           config.gain_fall_ratio)
         # the size of a fall the estimator finds: LoopGainMeter, on the steady-state response
         # of each frame's W (self._z_w, computed before the W update)
         self._meter: LoopGainMeter | None = None
         self._z_w = np.zeros((0, self.k))
         self._w_idle = True
         if config.gain_fall and config.gain_fall_level:
-            self._meter = LoopGainMeter(self.i * config.taps_q, config.q_reg)
+            self._meter = LoopGainMeter(config.q_reg)
         # Identification gate and divergence watchdog (avc_common.supervisor).
         self.gated = bool(config.gate and config.method != 'fxlms')
         self.supervisor = IdentificationSupervisor(config.gate_ratio, config.gate_tau,
@@ -698,7 +704,7 @@ class AdaptiveController:
         n = len(e)
         start, self.samples = self.samples, self.samples + n
         if self._meter is not None:
-            self._steady_response(self._xf_line.window(), 0)
+            self._steady_response(self._xf_line.window())
         eps = e_w if cfg.method == 'modified' else e
         rows = self._supervise(e, e_w, e_s) if self.gated else None
         gfire = self._guard_frame(start, e_w) if self.guarded else False
@@ -861,19 +867,14 @@ class AdaptiveController:
             return None
         return self.loop_gain * ratio
 
-    def _steady_response(self, xf: np.ndarray, channel_axis: int) -> None:
+    def _steady_response(self, xf: np.ndarray) -> None:
         """Before the W update: self._z_w (N, K), the response the frame's W gives through
         S_hat if it held (sum over j, i, l of W[j, i, l] xf[k, j, i](n - l)), and whether W
-        was zero, for the level meter. ``xf``: the frame's filtered references, (N, K J I, L_w)
-        (numpy form, channel_axis 0 after the sample axis) or (K J I, N, L_w) (kernel form)."""
+        was zero, for the level meter. ``xf``: the frame's (N, K J I, L_w) filtered-reference
+        window."""
         n_ji = self.j * self.i
-        w = self.w.reshape(n_ji, -1)
-        if channel_axis == 0:
-            xf4 = xf.reshape(len(xf), self.k, n_ji, -1)
-            self._z_w = np.einsum('nkcl,cl->nk', xf4, w)
-        else:
-            xf4 = xf.reshape(self.k, n_ji, xf.shape[1], -1)
-            self._z_w = np.einsum('kcnl,cl->nk', xf4, w)
+        xf4 = xf.reshape(len(xf), self.k, n_ji, -1)
+        self._z_w = np.einsum('nkcl,cl->nk', xf4, self.w.reshape(n_ji, -1))
         self._w_idle = not np.any(self.w)
 
     def _rescale(self, rho: float) -> None:
@@ -924,10 +925,7 @@ class AdaptiveController:
         leak_q = (1.0 - cfg.mu_q * cfg.leak_q) ** n if cfg.leak_q else 1.0
         guarded = self.guarded
         if self._meter is not None:
-            fe, taps_w = self._fe, cfg.taps_w  # xf[t, c, l] = fe[c, h + t - l]
-            h = fe.shape[1] - n
-            win = np.lib.stride_tricks.sliding_window_view(fe, taps_w, axis=1)
-            self._steady_response(win[:, h - taps_w + 1:h - taps_w + 1 + n, ::-1], 1)
+            self._steady_response(_line_window(self._fe, cfg.taps_w, n))
         fires, starts, gfire = kernels.controller_update(
             e, e_w, e_s, self.gated, sup._state, sup._flags,
             (1.0 - 1.0 / sup.tau) ** n if self.gated else 1.0, sup.ratio,
@@ -944,10 +942,7 @@ class AdaptiveController:
         if gfire:
             self._backoff()
         if self._tracker is not None:
-            xe, taps_q = self._xe, cfg.taps_q  # r[t, i L_q + l] = x_i(t - l) = xe[i, hx + t - l]
-            hx = xe.shape[1] - n
-            win = np.lib.stride_tricks.sliding_window_view(xe, taps_q, axis=1)
-            r = win[:, hx - taps_q + 1:hx - taps_q + 1 + n, ::-1].transpose(1, 0, 2)
+            r = _line_window(self._xe, cfg.taps_q, n)  # r[t, i L_q + l] = x_i(t - l)
             self._track_gain(start, r.reshape(n, -1), self._s_y, e_w)
         self._pending_n = 0
 

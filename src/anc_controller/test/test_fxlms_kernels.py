@@ -136,3 +136,16 @@ def test_fast_output_is_the_frozen_dataclass() -> None:
     assert dataclasses.asdict(out).keys() == {'y', 'q'}
     with pytest.raises(dataclasses.FrozenInstanceError):
         out.y = out.q
+
+
+def test_level_meter_sees_the_same_response_in_both_forms():
+    # the meter's steady-state response of W comes from each form's own filtered-x line (the
+    # kernels' extended line, the numpy form's window): W of 3 taps, after frames of varying
+    # length; 400 idle samples give P
+    cfg = ControllerConfig(gate=False, gain_track=True, gain_fall=True, taps_w=3,
+                           adapt_after=400)
+    _, fast = drive(cfg, True)
+    _, ref = drive(cfg, False)
+    assert ref._meter.ready and np.abs(ref._z_w).max() > 0.1
+    np.testing.assert_allclose(fast._z_w, ref._z_w, rtol=0,
+                               atol=TOL * (np.abs(ref._z_w).max() + 1))

@@ -22,7 +22,7 @@ TAIL = 0.2  # fraction of a frame's control that the plant answers in the next f
 
 
 def estimator(memory: float = 1500.0) -> GainFallEstimator:
-    return GainFallEstimator(4, memory=memory, reg=1e-9, info=10.0, t_min=2.0, ratio=0.6)
+    return GainFallEstimator(memory=memory, reg=1e-9, info=10.0, t_min=2.0, ratio=0.6)
 
 
 def closed_loop(gains: list[tuple[int, float]], frames: int, noise: float = 0.05,
@@ -121,7 +121,7 @@ def test_needs_the_tracker() -> None:
 
 def run_meter(gains: list[tuple[int, float]], frames: int, **kw) -> list[tuple[float | None, bool]]:
     """Feed the loop (20 idle frames first) to a level meter: per frame, (fall(), settling)."""
-    meter = LoopGainMeter(4, reg=1e-9)
+    meter = LoopGainMeter(reg=1e-9)
     out = []
     for _, r, z, e in closed_loop(gains, frames, idle=20, **kw):
         meter.update(r, z, e, idle=not np.any(z))
