@@ -1,6 +1,7 @@
 """Closed loop on the gearbox plant: uncontrolled vs controlled (the paper's Figs. 19-24).
 
-The project configuration (avc_bringup.presets.gearbox_run_config: 500 rpm, 5 N m, sensor noise
+The issue-4 configuration (avc_bringup.presets.gearbox_three_orders_config: 500 rpm, 5 N m,
+sensor noise
 0.002 m/s^2, tacho reference at 1-3 f_m, 2 actuators x 2 error sensors s3/s4) is run with the
 methods 'modified' (the paper's Fig. 13), 'eriksson' (Fig. 12, the paper's "Lim's method";
 constant probe) and 'fxlms-true-s' (S_hat = the linearised S, the reference result), plus
@@ -39,7 +40,7 @@ os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 import numpy as np
 
 from avc_bringup import pipeline, spectra
-from avc_bringup.presets import gearbox_run_config, mesh_frequency_track
+from avc_bringup.presets import gearbox_three_orders_config, mesh_frequency_track
 from gear_plant_sim.gearbox import GearboxPlant, checks
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -99,7 +100,7 @@ def recording() -> Any:
 def uncontrolled(seconds: float, preid_s: float = 0.0) -> dict[str, np.ndarray]:
     """The plant with u = 0 (same options as the preset), extras over ``seconds`` of control
     (the first ``preid_s`` seconds dropped, as the pipeline drops its pre-identification)."""
-    cfg = gearbox_run_config(method='fxlms-true-s')
+    cfg = gearbox_three_orders_config(method='fxlms-true-s')
     seed = cfg.seeds()[0]
     opts = {k: v for k, v in cfg.plant_options.items()}
     plant = GearboxPlant(fs=FS, seed=seed, **opts)
@@ -115,7 +116,7 @@ def uncontrolled(seconds: float, preid_s: float = 0.0) -> dict[str, np.ndarray]:
 
 def run_method(label: str, method: str, overrides: dict[str, Any],
                duration: float) -> dict[str, Any]:
-    cfg = gearbox_run_config(method=method, duration_s=duration,
+    cfg = gearbox_three_orders_config(method=method, duration_s=duration,
                              speed_steps=((STEP_S, 1000.0),), **overrides)
     with recording() as made:
         t0 = time.perf_counter()

@@ -1,6 +1,7 @@
 """Issue 7, acceptance item 2: a change of actuator gain mid-run on the gearbox, default config.
 
-The project's gearbox configuration (avc_bringup.presets.gearbox_run_config: 500 rpm, 5 N m,
+The issue-4 gearbox configuration (avc_bringup.presets.gearbox_three_orders_config: 500 rpm,
+5 N m,
 sensor noise 0.002 m/s^2, tacho reference at 1-3 f_m, 2 actuators x 2 error sensors s3/s4,
 'modified' with online S_hat after 1 s of pre-identification, N = 150, L_s = 128) runs
 ``duration_s`` = 4.1 s of control; at ``change_at_s`` = 2 s of control (converged: the
@@ -63,7 +64,7 @@ os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 import numpy as np
 
 from avc_bringup import pipeline, spectra
-from avc_bringup.presets import gearbox_run_config
+from avc_bringup.presets import gearbox_three_orders_config
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 OUT = ROOT / 'bench' / 'out'
@@ -91,8 +92,8 @@ def gearbox_gain_step_config(change: str, seed: int = 0, change_at_s: float = CH
     ``change_at_s`` [s of control] (:data:`NO_CHANGE`: none); ``overrides`` are further
     RunConfig fields."""
     if change == NO_CHANGE:
-        return gearbox_run_config(seed=seed, duration_s=duration_s, **overrides)
-    return gearbox_run_config(seed=seed, duration_s=duration_s, change_at_s=change_at_s,
+        return gearbox_three_orders_config(seed=seed, duration_s=duration_s, **overrides)
+    return gearbox_three_orders_config(seed=seed, duration_s=duration_s, change_at_s=change_at_s,
                               change=change, **overrides)
 
 

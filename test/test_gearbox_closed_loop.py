@@ -1,8 +1,8 @@
 """Closed loop on the gearbox plant (issue 4, in-process) and the per-harmonic spectra.
 
 500 rpm, 5 N m, sensor noise 0.002 m/s^2, tacho reference at 1, 2, 3 f_m, 2 actuators x 2 error
-sensors (s3, s4), avc_bringup.presets.gearbox_run_config. Each method runs 2 s at 500 rpm and
-then 2 s at 1000 rpm (one run, speed step at 2 s); the attenuation is measured on the last
+sensors (s3, s4), avc_bringup.presets.gearbox_three_orders_config. Each method runs 2 s at 500 rpm
+and then 2 s at 1000 rpm (one run, speed step at 2 s); the attenuation is measured on the last
 0.5 s before the step and the last 0.5 s of the run (avc_bringup.spectra convention).
 """
 
@@ -18,7 +18,7 @@ os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
 from avc_bringup import spectra
 from avc_bringup.pipeline import RunResult, run
-from avc_bringup.presets import gearbox_run_config
+from avc_bringup.presets import gearbox_three_orders_config
 
 pytest.importorskip('gear_plant_sim.gearbox')
 
@@ -30,7 +30,7 @@ REQUIRED = np.array([20.0, 30.0, 20.0])
 
 @functools.lru_cache(maxsize=4)
 def _step_run(method: str) -> RunResult:
-    cfg = gearbox_run_config(method=method, duration_s=2 * STEP_S,
+    cfg = gearbox_three_orders_config(method=method, duration_s=2 * STEP_S,
                              speed_steps=((STEP_S, 1000.0),))
     return run(cfg, progress=False)
 
@@ -59,7 +59,7 @@ def test_gearbox_attenuation_and_speed_step(method: str) -> None:
 
 def test_gearbox_control_is_what_attenuates() -> None:
     """The same run with mu_w = 0 attenuates nothing (the test can fail)."""
-    cfg = gearbox_run_config(method='fxlms-true-s', duration_s=0.6, mu_w=0.0)
+    cfg = gearbox_three_orders_config(method='fxlms-true-s', duration_s=0.6, mu_w=0.0)
     r = run(cfg, progress=False)
     att = spectra.attenuation_db(r.e, r.d, FS, 28 * 500 / 60, (1, 2, 3), 0.5)
     assert np.all(np.abs(att) < 0.01)

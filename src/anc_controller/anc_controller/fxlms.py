@@ -50,12 +50,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from anc_controller.newton import newton_direction
 from avc_common import kernels
 from avc_common.config import param, validate
 from avc_common.fir import TapDelayLine, fir_apply
 from avc_common.supervisor import IdentificationSupervisor
 
 METHODS = ('modified', 'eriksson', 'fxlms')
+W_STEPS = ('lms', 'newton')
 
 
 @dataclass
@@ -87,6 +89,15 @@ class ControllerConfig:
                           hi=1.0)
     leak_q: float = param(0.0, 'leakage gamma_q of Q', lo=0.0, hi=1.0)
     normalized: bool = param(False, 'normalised W step: mu_w / (eps + ||xf window||^2)')
+    w_step: str = param('lms', "step of W: 'lms' (the FxLMS gradient step of Eq. 13) or "
+                        "'newton' (the gradient preconditioned by the frame's filtered-"
+                        "reference matrix with an effort weight per block of reference "
+                        "channels, anc_controller.newton; mu_w is then the fraction of the "
+                        "frame's Newton step, ~0.1-1)", choices=W_STEPS, read_only=True)
+    newton_block: int = param(2, 'reference channels per Newton block (2: the cos/sin pair of '
+                              'one order)', lo=1, hi=4096, read_only=True)
+    newton_reg: float = param(1e-3, 'effort weight of each Newton block relative to its mean '
+                              'path gain, per unit reference power', lo=0.0, hi=1e6)
     norm_eps: float = param(1e-6, 'regularisation eps of the normalised steps', lo=0.0, hi=1e6)
     decentralized: bool = param(False, 'adapt only W_jj and Q_kk (needs I = J = K): one loop per '
                                 'reference/actuator/sensor triple', read_only=True)
@@ -550,6 +561,10 @@ class AdaptiveController:
             raise ValueError(f'fixed_s_hat must have shape {(self.k, self.j, self.taps_s)}, '
                              f'got {self.fixed_s_hat.shape}')
         self.use_q = bool(config.method == 'modified')
+        self._newton = config.w_step == 'newton'
+        if self._newton and (config.decentralized or config.normalized or config.leak_w):
+            raise ValueError("w_step='newton' has its own normalisation and effort weight: it "
+                             'takes neither decentralized, normalized nor leak_w')
         if config.decentralized and not self.i == self.j == self.k:
             raise ValueError('decentralized control needs I = J = K, got '
                              f'I={self.i}, J={self.j}, K={self.k}')
@@ -710,13 +725,17 @@ class AdaptiveController:
         gfire = self._guard_frame(start, e_w) if self.guarded else False
         if gfire:
             self.w[...] = 0.0  # the ungated watchdog: W reset, no update from this frame
+        first = max(0, cfg.adapt_after - start)  # samples of the frame before adaptation
         if start + n > cfg.adapt_after and (rows is None or rows.any()) and not gfire:
             xf_win = self._xf_line.window()  # (N, K J I, L_w)
-            first = max(0, cfg.adapt_after - start)  # samples of the frame before adaptation
             if first:
                 xf_win, eps = xf_win[first:], eps[first:]
             m = len(eps)
             xf2 = xf_win.reshape(m * self.k, -1)  # rows (n, k), columns (j, i, l)
+        if (self._newton and start + n > cfg.adapt_after and (rows is None or rows.all())
+                and not gfire):
+            self._newton_step(xf2, eps, self._x_win[first:, :, 0])
+        elif start + n > cfg.adapt_after and (rows is None or rows.any()) and not gfire:
             grad = eps.reshape(1, -1) @ xf2  # sum_n sum_k eps_k(n) xf[k,j,i](n - l)
             if self._w_mask is not None:
                 grad *= self._w_mask.reshape(1, -1)
@@ -761,6 +780,16 @@ class AdaptiveController:
             r = self._taps(self._x_win, cfg.taps_q).reshape(n, -1)
             self._track_gain(start, r, self._s_y, e_w)
         self._x_win = None
+
+    def _newton_step(self, xf2: np.ndarray, eps: np.ndarray, x: np.ndarray) -> None:
+        """W <- W - mu dW with the Newton direction of the frame (anc_controller.newton):
+        xf2 (m K, J I L_w) the filtered-reference rows, eps (m, K), x (m, I) the references."""
+        cfg = self.config
+        power = np.einsum('ni,ni->i', x, x) / max(len(x), 1)
+        step = newton_direction(xf2, eps, self._w2, power, self.w.shape, cfg.newton_block,
+                                cfg.newton_reg)
+        if step is not None:
+            self._w2 -= self._mu_w() * step
 
     def _guard_frame(self, start: int, e_w: np.ndarray) -> bool:
         """The ungated divergence watchdog on this frame (before the W update): True when it
@@ -926,6 +955,10 @@ class AdaptiveController:
         guarded = self.guarded
         if self._meter is not None:
             self._steady_response(_line_window(self._fe, cfg.taps_w, n))
+        newton = self._newton and start + n > cfg.adapt_after
+        if newton:  # the frame's windows before the kernel moves the lines on
+            xf2 = _line_window(self._fe, cfg.taps_w, n)[first:].reshape((n - first) * self.k, -1)
+            x_now = _line_window(self._xe, 1, n)[first:, :, 0].copy()
         fires, starts, gfire = kernels.controller_update(
             e, e_w, e_s, self.gated, sup._state, sup._flags,
             (1.0 - 1.0 / sup.tau) ** n if self.gated else 1.0, sup.ratio,
@@ -935,9 +968,11 @@ class AdaptiveController:
             (1.0 - 1.0 / cfg.q_memory) ** n, cfg.q_reg, cfg.mu_q, cfg.normalize_q, leak_q,
             guarded, self._guard, (1.0 - 1.0 / cfg.watchdog_tau) ** n if guarded else 1.0,
             (1.0 - 1.0 / cfg.watchdog_memory) ** n if guarded else 1.0,
-            cfg.watchdog_ref_factor, float(n + self.taps_s))
+            cfg.watchdog_ref_factor, float(n + self.taps_s), not self._newton)
         if self.gated:
             sup.record(n, fires, starts)
+        if newton and not gfire and (not self.gated or sup._flags[0, 0]):
+            self._newton_step(xf2, (e_w if self._modified else e)[first:], x_now)
         self._guard_fired = gfire
         if gfire:
             self._backoff()

@@ -1,18 +1,21 @@
 """`./avc demo`: the main job: the four-node ROS 2 graph, lock-step, on the simulated gearbox.
 
-By default it runs issue 4's closed loop through the graph (plant, controller, identifier and
+By default it runs the gearbox closed loop through the graph (plant, controller, identifier and
 driver as four processes, lock-step): the project's gearbox preset
-(:func:`avc_bringup.presets.gearbox_run_config`: 500 rpm, 5 N m, sensor noise, tacho reference
-at f_m, 2 f_m, 3 f_m, modified FxLMS with online S-hat after a 1 s pre-identification), 2 s of
-control at 500 rpm, then a step to 1000 rpm and 2 s more. Every topic is recorded as a rosbag2
-(MCAP) bag under ``bags/<name>/bag`` (node logs in ``bags/<name>/logs``). The same RunConfig
-also runs in-process (the pipeline, about 1 s) and the two are compared bit for bit.
+(:func:`avc_bringup.presets.gearbox_run_config`: 500 rpm, 5 N m, sensor noise, tacho
+reference at every mesh order below the 4.5 kHz cut-off, modified FxLMS with the Newton step,
+online S-hat after a 1 s pre-identification, the energy-weighted probe), 2 s of control at
+500 rpm, then a step to 1000 rpm and 2 s more. Every topic is recorded as a rosbag2 (MCAP) bag
+under ``bags/<name>/bag`` (node logs in ``bags/<name>/logs``). The same RunConfig also runs
+in-process (the pipeline) and the two are compared bit for bit.
 
-It prints the per-harmonic attenuation at the error sensors s3 and s4 on the last 0.5 s of each
-speed segment (the issue's acceptance: >= 20 dB at f_m and 3 f_m, >= 30 dB at 2 f_m), the time
-each segment took to meet it, divergence, the graph's real-time factor, the bag path and whether
-the graph equals the in-process pipeline. Exit status: 0, or 1 if the graph failed or differs
-from the pipeline, or 3 if it ran but missed the acceptance.
+It prints the overall attenuation at the error sensors s3 and s4 on the last 0.5 s of each
+speed segment against the physical limit (avc_bringup.gearbox_report, avc_bringup.limit), the
+order table of each segment, the run's parameters and timing, the bag path, whether the graph
+equals the in-process pipeline, and the acceptance of issue 14 (overall >= 15 dB, every fully
+controlled order >= 20 dB, converged within 2 s) and of issue 4 (f_m / 2 f_m / 3 f_m >= 20 /
+30 / 20 dB). ``--json PATH`` writes the figures. Exit status: 0, or 1 if the graph failed or
+differs from the pipeline, or 3 if it ran but missed an acceptance.
 
 ``--plant fir-benchmark`` runs the paper's FIR benchmark (Eq. 18) instead (the earlier demo).
 """
@@ -20,6 +23,7 @@ from the pipeline, or 3 if it ran but missed the acceptance.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -49,13 +53,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help='seconds of control (default: gearbox 4 = 2 s per speed, fir 1); '
                    'rounded up to whole frames')
     p.add_argument('--frame', type=int, default=None,
-                   help='samples per frame N (default: gearbox preset 150, fir 100)')
+                   help='samples per frame N (default: gearbox preset 300, fir 100)')
     p.add_argument('--rpm', type=float, default=None, help='gearbox: initial shaft speed [rpm]')
     p.add_argument('--step', default='2.0:1000',
                    help='gearbox: speed step TIME_S:RPM from the start of control, "none" for '
                    'none (default 2.0:1000)')
     p.add_argument('--probe-variance', type=float, default=None,
-                   help='probe variance (default: gearbox preset 10 N^2, fir 0.01)')
+                   help='probe variance (default: gearbox preset 100 N^2, fir 0.01)')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--name', default=None,
                    help='bag name: the run is recorded in bags/NAME/ (default demo-PLANT-TIME)')
@@ -64,6 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help='do not run the in-process twin (no bit-identity check)')
     p.add_argument('--in-process', action='store_true',
                    help='run the cores in one process only (no ROS graph, no bag)')
+    p.add_argument('--json', default=None, metavar='PATH',
+                   help='gearbox: write the figures (per segment: overall_attenuation_db, '
+                   'limit_db, orders, probe_gain_db_drop, max_drive_n; diverged) as JSON')
     p.add_argument('--timeout', type=float, default=600.0,
                    help='wall-clock limit of the graph run [s]')
     return p
@@ -107,58 +114,6 @@ def make_config(args: argparse.Namespace) -> RunConfig:
     if args.rpm is not None:
         over['plant_options'] = {'rpm': args.rpm}
     return whole_frames(gearbox_run_config(**over))
-
-
-def speed_segments(cfg: RunConfig) -> list[tuple[float, float, float]]:
-    """(rpm, start [s], end [s] of the acceptance window) per speed segment of the control
-    phase: a segment's window ends at its end or 2 s after its start (issue 4: 'within 2 s'),
-    whichever comes first; steps act at the next frame boundary, as in the pipeline."""
-    from avc_bringup.presets import mesh_frequency_track
-    n = cfg.control_samples
-    track = np.asarray(mesh_frequency_track(cfg, n, TEETH))
-    starts = [0, *[int(i) for i in np.nonzero(np.diff(track))[0] + 1]]
-    ends = [*starts[1:], n]
-    return [(float(track[a]) * 60.0 / TEETH, a / cfg.fs, min(b, a + round(2.0 * cfg.fs)) / cfg.fs)
-            for a, b in zip(starts, ends, strict=True)]
-
-
-def gearbox_rows(cfg: RunConfig, e: np.ndarray, d: np.ndarray) -> tuple[list[str], bool]:
-    """Lines of the per-harmonic attenuation table and whether every entry meets issue 4."""
-    from avc_bringup import spectra
-    fs = cfg.fs
-    lines = [f'attenuation [dB] at the error sensors, last {WINDOW_S} s of each window '
-             f'(required: f_m >= {REQUIRED_DB[0]:g}, 2 f_m >= {REQUIRED_DB[1]:g}, '
-             f'3 f_m >= {REQUIRED_DB[2]:g})',
-             f'(converged after: end of the first {WINDOW_S} s window, hop 0.05 s, from which '
-             f'every entry stays above its requirement; a line cancelled into the sensor noise '
-             f'counts as attenuated down to the noise floor of e, not further)',
-             f'  {"segment":<38} {"sensor":<6} {"f_m":>7} {"2 f_m":>7} {"3 f_m":>7}  '
-             f'{"meets":<5}  {"converged after":>15}']
-    all_ok = True
-    req = np.asarray(REQUIRED_DB)
-    for rpm, start, end in speed_segments(cfg):
-        a, b = round(start * fs), round(end * fs)
-        f_m = TEETH * rpm / 60.0
-        if b - a < round(WINDOW_S * fs):
-            lines.append(f'  {rpm:g} rpm ({start:.2f}-{end:.2f} s): shorter than the window')
-            all_ok = False
-            continue
-        att = spectra.attenuation_db(e[:b], d[:b], fs, f_m, HARMONICS, WINDOW_S)  # (H, K)
-        conv = None
-        with np.errstate(all='ignore'):
-            times, track = spectra.attenuation_vs_time(e[a:b], d[a:b], fs, f_m, HARMONICS,
-                                                       window_s=WINDOW_S, hop_s=0.05)
-        if len(times):
-            conv = spectra.convergence_time(times, track, req)
-        label = f'{rpm:g} rpm (f_m {f_m:.1f} Hz), {start:.2f}-{end:.2f} s'
-        for k in range(att.shape[1]):
-            ok = bool(np.all(att[:, k] >= req))
-            all_ok &= ok
-            vals = ' '.join(f'{v:7.1f}' for v in att[:, k])
-            after = '' if k else ('not in window' if conv is None else f'{conv:.2f} s')
-            lines.append(f'  {label if k == 0 else "":<38} s{3 + k:<5} {vals}  '
-                         f'{"yes" if ok else "NO":<5}  {after:>15}')
-    return lines, all_ok
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -225,25 +180,56 @@ def main(argv: list[str] | None = None) -> int:
                 status = 1
     e, d = result.e, result.d
     diverged = bool(result.diverged)
-    rows += [(f'{label}: diverged', diverged),
-             (f'{label}: broadband attenuation (last 20 %)' + ('*' if gearbox else ''),
-              fmt_db(None if diverged else metrics.attenuation_db(e, d)))]
-    t20 = None if diverged else metrics.time_to_db(e, d, cfg.fs)
     if not gearbox:
-        rows.append((f'{label}: time to -20 dB', 'never' if t20 is None else f'{t20 * 1e3:.1f} ms'))
+        rows += [(f'{label}: diverged', diverged),
+                 (f'{label}: attenuation (last 20 %, positive = reduced)',
+                  fmt_db(None if diverged else -metrics.attenuation_db(e, d)))]
+        t20 = None if diverged else metrics.time_to_db(e, d, cfg.fs)
+        rows.append((f'{label}: time to 20 dB', 'never' if t20 is None else f'{t20 * 1e3:.1f} ms'))
     rows.append(('demo wall time', f'{time.perf_counter() - t_start:.1f} s'))
-    print(format_table(rows))
-    if gearbox and not diverged:
-        lines, ok = gearbox_rows(cfg, e, d)
-        print('* all lines: the harmonics 4-12 f_m, which the reference does not contain, '
-              'dominate it')
-        print('\n' + '\n'.join(lines))
-        print(f'\nissue 4 acceptance ({label}): {"met" if ok else "NOT met"}')
-        if not ok and status == 0:
-            status = 3
-    elif diverged and status == 0:
+    if not gearbox:
+        print(format_table(rows))
+        return 3 if diverged and status == 0 else status
+    from avc_bringup import gearbox_report as gr
+    report = gr.gearbox_report(cfg, result)
+    ok, fails = gr.acceptance(report)
+    first3 = first3_rows(cfg, e, d) if not diverged else []
+    ok3 = bool(first3) and all(line.endswith('yes') for line in first3[1:])
+    print('\n'.join(gr.format_report(report)) if not diverged else f'{label}: DIVERGED')
+    print()
+    print(format_table(rows + [(f'{label}: diverged', diverged)]))
+    if first3:
+        print('\n' + '\n'.join(first3))
+    if args.json:
+        report['run'] = {'label': label, 'graph_equals_pipeline': status == 0 and ref is not None
+                         and not args.in_process, 'params': cfg.to_dict()}
+        Path(args.json).write_text(json.dumps(report, indent=1, default=float))
+    print(f'\nacceptance ({label}; issue 14: overall >= {gr.REQUIRED_OVERALL_DB:g} dB at s3 and '
+          f's4, every fully controlled order >= {gr.REQUIRED_ORDER_DB:g} dB where it stands '
+          f'>= {gr.ORDER_ABOVE_FLOOR_DB:g} dB above the floor, converged within '
+          f'{gr.CONVERGE_WITHIN_S:g} s, drive below {gr.U_MAX:g} N): '
+          f'{"met" if ok else "NOT met"}' + ('' if ok else ': ' + '; '.join(fails)))
+    print(f'issue 4 (f_m / 2 f_m / 3 f_m >= 20 / 30 / 20 dB): {"met" if ok3 else "NOT met"}')
+    if (not ok or not ok3) and status == 0:
         status = 3
     return status
+
+
+def first3_rows(cfg: RunConfig, e: np.ndarray, d: np.ndarray) -> list[str]:
+    """Issue 4's check: f_m, 2 f_m, 3 f_m at s3/s4 in each segment's last 0.5 s."""
+    from avc_bringup import spectra
+    from avc_bringup.gearbox_report import segments
+    lines = ['issue 4 lines [dB] (f_m, 2 f_m, 3 f_m; required 20 / 30 / 20):']
+    for rpm, a, b in segments(cfg, len(e)):
+        if b - a < round(WINDOW_S * cfg.fs):
+            continue
+        att = spectra.attenuation_db(e[:b], d[:b], cfg.fs, TEETH * rpm / 60.0, HARMONICS,
+                                     WINDOW_S)
+        for k in range(att.shape[1]):
+            good = bool(np.all(att[:, k] >= np.asarray(REQUIRED_DB)))
+            lines.append(f'  {rpm:g} rpm s{3 + k}: ' + ' / '.join(f'{v:.1f}' for v in att[:, k])
+                         + f'  {"yes" if good else "NO"}')
+    return lines
 
 
 if __name__ == '__main__':

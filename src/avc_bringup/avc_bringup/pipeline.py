@@ -85,6 +85,9 @@ class RunConfig:
     decentralized: bool = False
     #: (time [s from the start of control], shaft speed [rpm]) steps, for plants with set_speed.
     speed_steps: tuple[tuple[float, float], ...] = ()
+    #: (start [s], end [s], rpm at the end) linear speed ramps from the start of control, for
+    #: the gearbox (GearboxPlant ``speed_ramps``): sorted, not overlapping.
+    speed_ramps: tuple[tuple[float, float, float], ...] = ()
     plant_options: dict[str, Any] = field(default_factory=dict)
     #: Extra ControllerConfig / IdentifierConfig fields (override the method preset).
     controller_options: dict[str, Any] = field(default_factory=dict)
@@ -103,6 +106,15 @@ class RunConfig:
         if self.change not in PATH_CHANGES:
             raise ValueError(f'change must be one of {", ".join(PATH_CHANGES)}, '
                              f'got {self.change!r}')
+        last = 0.0
+        for ramp in self.speed_ramps:
+            if self.plant != 'gearbox':
+                raise ValueError('speed_ramps need the gearbox plant')
+            t0, t1, rpm = ramp
+            if not (t0 >= last and t1 > t0 and rpm > 0):
+                raise ValueError(f'speed ramp {ramp!r}: needs start >= the previous end, end > '
+                                 'start [s] and a positive rpm')
+            last = t1
         if self.change_at_s is not None:
             if not self.change_at_s >= 0:
                 raise ValueError(f'change_at_s must be >= 0 [s], got {self.change_at_s}')
@@ -178,6 +190,11 @@ class RunConfig:
         """GearboxPlant options of a gearbox run: the disturbance twin (the metrics need d),
         ``plant_options``, and the change as an actuator gain step (``change_at_s``)."""
         options: dict[str, Any] = {'track_disturbance': True, **self.plant_options}
+        if self.speed_ramps:
+            n_pre = self.preid_samples
+            options['speed_ramps'] = tuple(
+                (n_pre + round(t0 * self.fs), n_pre + round(t1 * self.fs), float(rpm))
+                for t0, t1, rpm in self.speed_ramps)
         if self.change_at_s is not None:
             options['actuator_gain_steps'] = (
                 (self.change_sample, GEARBOX_GAIN_CHANGES[self.change]),)

@@ -1,7 +1,10 @@
 """Run configurations of the project for the gearbox plant (SPEC.md), pure Python (no rclpy).
 
-``gearbox_run_config(**overrides)`` is the gearbox control configuration (docs: the gearbox
-control section; bench/gearbox_control.py; test/test_gearbox_closed_loop.py):
+``gearbox_run_config(**overrides)`` is the project's gearbox configuration: every mesh order
+below the cut-off, the Newton step of W, the measured Eq. 19 reference (docs/ALGORITHM.md,
+"Every order"; below). ``gearbox_three_orders_config(**overrides)`` is the earlier
+configuration of issues 4 and 7, kept for its mechanisms' tests and benches
+(bench/gearbox_gain_step.py, test/test_gearbox_closed_loop.py):
 
 * operating point 500 rpm, T_l = 5 N m, sensor noise sigma_n = 0.002 m/s^2 (SPEC §5), 2 actuators
   x 2 error sensors (s3, s4), fs = 10 kHz;
@@ -57,6 +60,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+import numpy as np
+
 from avc_bringup.pipeline import RunConfig
 
 #: The reference result: standard FxLMS with the true (linearised) secondary path.
@@ -76,6 +81,20 @@ GEARBOX_ENERGY_REF = 100.0  # m/s^2 (Eq. 19 gain g = e_w^2 / e_ref^2 during cont
 GEARBOX_WATCHDOG_FACTOR = 3.0
 GEARBOX_WATCHDOG_TAU = 2000.0
 GEARBOX_WATCHDOG_MEMORY = 10000.0
+#: Every order (gearbox_run_config): the cut-off of the controlled orders [Hz] and its taper,
+#: the Newton step, S_hat length and steps (docs/ALGORITHM.md, "Every order").
+GEARBOX_CUTOFF_HZ = 4500.0  # 0.45 fs
+GEARBOX_FADE_HZ = 700.0
+GEARBOX_REFERENCE_FADE = 200  # samples
+GEARBOX_NEWTON_MU = 0.2
+GEARBOX_ALL_FRAME = 300  # samples: 7 / 14 mesh periods at 500 / 1000 rpm
+GEARBOX_NEWTON_REG = 1e-6
+GEARBOX_ALL_TAPS_S = 256
+GEARBOX_ALL_MU_S = 0.2
+GEARBOX_CONTROL_STEP = 0.01
+#: Probe variance of the pre-identification [N^2] and the Eq. 19 reference factor.
+GEARBOX_ALL_PROBE_VARIANCE = 100.0
+GEARBOX_ENERGY_REF_FACTOR = 6.0
 
 
 def gearbox_plant_options(**overrides: Any) -> dict[str, Any]:
@@ -87,10 +106,11 @@ def gearbox_plant_options(**overrides: Any) -> dict[str, Any]:
     return opts
 
 
-def gearbox_run_config(**overrides: Any) -> RunConfig:
-    """The project's gearbox run (module docstring); keyword ``overrides`` replace RunConfig
-    fields. ``plant_options`` / ``controller_options`` / ``identifier_options`` given here are
-    merged into the preset's dicts rather than replacing them.
+def gearbox_three_orders_config(**overrides: Any) -> RunConfig:
+    """The issue-4 gearbox run: f_m, 2 f_m, 3 f_m only, FxLMS step (module docstring);
+    keyword ``overrides`` replace RunConfig fields. ``plant_options`` / ``controller_options``
+    / ``identifier_options`` given here are merged into the preset's dicts rather than
+    replacing them.
 
     For the method 'fxlms-true-s' there is no probe, so the pre-identification is dropped
     unless ``preid_s`` is given.
@@ -133,25 +153,130 @@ def gearbox_run_config(**overrides: Any) -> RunConfig:
 
 
 def mesh_frequency_track(config: RunConfig, n: int, teeth: int = 28) -> list[float]:
-    """Mesh frequency [Hz] per control sample (0 .. n-1) of ``config``, from its speed steps.
+    """Mesh frequency [Hz] per control sample (0 .. n-1) of ``config``, from its speed steps
+    and ramps.
 
     The pipeline applies a step at the first frame boundary at or after its time (counted from
-    the start of control), so the track changes there.
+    the start of control), so the track changes there; a ramp is linear in rpm from its start
+    sample to its end sample (the plant's speed at each sample's start).
     """
-    rpm0 = float(config.plant_options.get('rpm', GEARBOX_RPM))
-    n_pre, frame = config.preid_samples, config.frame
-    steps = sorted((-(-(n_pre + round(t * config.fs)) // frame) * frame - n_pre, rpm)
-                   for t, rpm in config.speed_steps)
-    out = []
-    rpm = rpm0
-    k = 0
-    for i in range(n):
-        while k < len(steps) and steps[k][0] <= i:
-            rpm = steps[k][1]
-            k += 1
-        out.append(teeth * rpm / 60.0)
+    return (np.asarray(rpm_track(config, n)) * teeth / 60.0).tolist()
+
+
+def rpm_track(config: RunConfig, n: int) -> np.ndarray:
+    """Shaft speed [rpm] per control sample (0 .. n-1) of ``config`` (see
+    :func:`mesh_frequency_track`)."""
+    rpm = float(config.plant_options.get('rpm', GEARBOX_RPM))
+    n_pre, frame, fs = config.preid_samples, config.frame, config.fs
+    events: list[tuple[int, int, float]] = []  # (start, end, rpm at end); a step: start = end
+    for t, r in config.speed_steps:
+        k = -(-(n_pre + round(t * fs)) // frame) * frame - n_pre
+        events.append((k, k, float(r)))
+    for t0, t1, r in config.speed_ramps:
+        events.append((round(t0 * fs), round(t1 * fs), float(r)))
+    events.sort(key=lambda ev: ev[0])
+    out = np.empty(n)
+    i = 0
+    for k0, k1, r in events:
+        k0c = min(max(k0, 0), n)
+        out[i:k0c] = rpm
+        i = max(i, k0c)
+        if k1 > k0:
+            k = np.arange(k0, k1)
+            seg = rpm + (r - rpm) * (k - k0) / (k1 - k0)
+            sel = (k >= i) & (k < n)
+            out[k[sel]] = seg[sel]
+            i = max(i, min(k1, n))
+        rpm = r
+    out[i:] = rpm
     return out
 
 
-__all__ = ['GEARBOX_REFERENCE_METHOD', 'gearbox_plant_options', 'gearbox_run_config',
-           'mesh_frequency_track']
+def run_speeds(config: RunConfig) -> list[float]:
+    """Every shaft speed [rpm] the run passes through (its start, steps and ramp ends)."""
+    rpm0 = float(config.plant_options.get('rpm', GEARBOX_RPM))
+    return [rpm0, *(float(r) for _, r in config.speed_steps),
+            *(float(r) for _, _, r in config.speed_ramps)]
+
+
+def auto_orders(speeds: list[float], cutoff_hz: float, teeth: int = 28) -> tuple[int, ...]:
+    """The mesh orders 1 .. H with H f_m < cutoff at the lowest speed of the run (the plant's
+    taper then fades each order out above the cut-off at higher speeds)."""
+    f_min = min(speeds) * teeth / 60.0
+    h = int(cutoff_hz // f_min)
+    if h * f_min >= cutoff_hz:
+        h -= 1
+    if h < 1:
+        raise ValueError(f'no mesh order below the cut-off {cutoff_hz:g} Hz at {min(speeds):g} '
+                         'rpm')
+    return tuple(range(1, h + 1))
+
+
+def gearbox_run_config(*, orders: str | tuple[int, ...] = 'auto',
+                       cutoff_hz: float = GEARBOX_CUTOFF_HZ, **overrides: Any) -> RunConfig:
+    """The project's gearbox run: every mesh order below ``cutoff_hz`` (docs/ALGORITHM.md,
+    "Every order"), keyword ``overrides`` replace RunConfig fields (``plant_options`` /
+    ``controller_options`` / ``identifier_options`` are merged into the preset's).
+
+    * reference: tacho cos/sin of the orders 1 .. H (``orders='auto'``: H f_m below the cut-off
+      at the run's lowest speed; or a tuple of orders), unit amplitude times the plant's taper
+      (a raised cosine over the GEARBOX_FADE_HZ below the cut-off, amplitude changes spread
+      over GEARBOX_REFERENCE_FADE samples): the amplitude is the order's weight in the Newton
+      step, so an order crossing the cut-off fades in or out with it;
+    * W: the Newton step (anc_controller.newton), mu_w = GEARBOX_NEWTON_MU of the frame's
+      regularised least-squares step, effort weight GEARBOX_NEWTON_REG; L_w = L_q = 1; frames of
+      N = 300 samples (the same attenuation as 150, and half the graph's per-frame hops: the
+      lock-step graph runs at 3.1x real time instead of 2.65x);
+    * S_hat: L_s = 256 taps (128 truncate the lightly damped low-order response: 1.7 dB of
+      error at f_m, SPEC §8), 1 s pre-identification with a constant 10 N^2 probe and
+      mu_s = 0.2, then the Eq. 19 probe with e_ref^2 measured as the mean e_w^2 over the second
+      half of the pre-identification (g = 1 at the uncontrolled level, g -> 10^(-A/10) at an
+      attenuation A) and the S_hat step x GEARBOX_CONTROL_STEP during control (with a full
+      step the W transients, (S - S_hat) * y in e_s, turn into S_hat noise and S_hat diverges
+      within 0.2 s; at 0.1 a speed step, which raises the probe to g = 1, still does);
+    * no divergence watchdog (see the code), loop-gain tracking, fall estimate or level meter
+      (the Newton loop is stable for common loop gains 0 < rho < 2 / mu_w = 10); a reversed
+      actuator is not handled yet (docs/ALGORITHM.md).
+    """
+    method = overrides.get('method', 'modified')
+    online = method != GEARBOX_REFERENCE_METHOD
+    plant = gearbox_plant_options(reference_gain='unit', order_cutoff_hz=float(cutoff_hz),
+                                  order_fade_hz=GEARBOX_FADE_HZ,
+                                  reference_fade=GEARBOX_REFERENCE_FADE)
+    del plant['harmonics']  # the orders below (unless plant_options give them)
+    plant.update(overrides.pop('plant_options', {}) or {})
+    # no ungated watchdog: its reference is the converged error level, 40x below d once every
+    # order is cancelled, so a speed step fires it and its resets then never let W re-converge
+    controller = {'gate': False, 'watchdog_factor': 0.0, 'watchdog_ungated': False,
+                  'w_step': 'newton', 'newton_reg': GEARBOX_NEWTON_REG}
+    controller.update(overrides.pop('controller_options', {}) or {})
+    identifier = {'energy_ref': 0.0 if online else 1.0, 'gate': False, 'watchdog_factor': 0.0,
+                  'normalize_probe': False, 'control_step': GEARBOX_CONTROL_STEP,
+                  'energy_ref_factor': GEARBOX_ENERGY_REF_FACTOR}
+    identifier.update(overrides.pop('identifier_options', {}) or {})
+    cfg = RunConfig(plant='gearbox', method=method, fs=10_000.0, frame=GEARBOX_ALL_FRAME,
+                    duration_s=2.0, preid_s=GEARBOX_PREID_S if online else 0.0, seed=0,
+                    taps=GEARBOX_ALL_TAPS_S, taps_w=1, taps_q=1, mu_w=GEARBOX_NEWTON_MU,
+                    mu_s=GEARBOX_ALL_MU_S, probe_variance=GEARBOX_ALL_PROBE_VARIANCE,
+                    plant_options=plant, controller_options=controller,
+                    identifier_options=identifier)
+    cfg = dataclasses.replace(cfg, **overrides) if overrides else cfg
+    if 'harmonics' not in cfg.plant_options:
+        if orders == 'auto':
+            chosen = auto_orders(run_speeds(cfg), float(cutoff_hz))
+        else:
+            chosen = tuple(int(h) for h in orders)
+            fs = cfg.fs
+            for h in chosen:
+                if h < 1:
+                    raise ValueError(f'orders: {h} is not a mesh order (>= 1)')
+                if h * min(run_speeds(cfg)) * 28 / 60.0 >= fs / 2:
+                    raise ValueError(f'orders: {h} f_m is above the Nyquist frequency '
+                                     f'{fs / 2:g} Hz at {min(run_speeds(cfg)):g} rpm')
+        cfg.plant_options['harmonics'] = chosen
+    return cfg
+
+
+__all__ = ['GEARBOX_REFERENCE_METHOD', 'auto_orders', 'gearbox_plant_options',
+           'gearbox_run_config', 'gearbox_three_orders_config', 'mesh_frequency_track',
+           'rpm_track', 'run_speeds']

@@ -21,7 +21,7 @@ def test_simulate_writes_the_figures_and_parameters(tmp_path, capsys):
                         '--json', str(path), '--no-progress'])
     assert rc == 0
     table = capsys.readouterr().out
-    assert 'attenuation (last 20 %)' in table
+    assert 'attenuation (last 20 %, positive = reduced)' in table
     data = json.loads(path.read_text())
     for key in ('attenuation_db', 'time_to_20db_s', 'delta_s_db', 'diverged', 'params'):
         assert key in data

@@ -20,7 +20,7 @@ os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
 from avc_bringup import metrics, spectra
 from avc_bringup.pipeline import RunConfig, RunResult, run
-from avc_bringup.presets import gearbox_run_config
+from avc_bringup.presets import gearbox_three_orders_config
 
 
 def tail_attenuation(method: str, change: str, variance: float, seed: int = 0) -> float | None:
@@ -54,8 +54,8 @@ F_M = 28 * 500.0 / 60.0
 def gearbox_gain_step(change: str, seed: int, **overrides) -> RunResult:
     """The default gearbox run (500 rpm, 'modified', 1 s pre-identification) with the gain
     change at 2 s of 4.1 s of control (340 whole frames of 150, as the graph needs)."""
-    cfg = gearbox_run_config(seed=seed, duration_s=4.1, change_at_s=CHANGE_AT_S, change=change,
-                             **overrides)
+    cfg = gearbox_three_orders_config(seed=seed, duration_s=4.1, change_at_s=CHANGE_AT_S,
+                                      change=change, **overrides)
     return run(cfg, progress=False)
 
 

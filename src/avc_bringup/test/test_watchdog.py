@@ -21,7 +21,7 @@ os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 from anc_controller.fxlms import AdaptiveController, ControllerConfig
 from avc_bringup import spectra
 from avc_bringup.pipeline import RunConfig, run
-from avc_bringup.presets import gearbox_run_config
+from avc_bringup.presets import gearbox_three_orders_config
 from avc_bringup.reference_loop import LoopParams, run_loop
 from avc_common import kernels
 from gear_plant_sim.fir_benchmark import S_EQ18
@@ -128,7 +128,7 @@ def test_block_core_at_n1_equals_the_per_sample_loop() -> None:
 
 def test_gearbox_seed_4_no_longer_diverges() -> None:
     """Seed 4 at 500 rpm, no change: the watchdog fires once, W re-converges."""
-    res = run(gearbox_run_config(seed=4, duration_s=2.0), progress=False)
+    res = run(gearbox_three_orders_config(seed=4, duration_s=2.0), progress=False)
     assert not res.diverged
     assert float(np.max(np.abs(res.u))) < 150.0
     assert [s for _, s in res.watchdog_events] == [0.5], res.watchdog_events
@@ -137,7 +137,7 @@ def test_gearbox_seed_4_no_longer_diverges() -> None:
 
 
 def test_gearbox_seed_9_diverges_without_the_watchdog() -> None:
-    cfg = gearbox_run_config(seed=9, duration_s=0.3,
+    cfg = gearbox_three_orders_config(seed=9, duration_s=0.3,
                              controller_options={'watchdog_ungated': False})
     res = run(cfg, progress=False)
     assert res.diverged or not float(np.max(np.abs(res.u))) < 200.0
@@ -149,7 +149,7 @@ def test_gearbox_seed_9_diverges_without_the_watchdog() -> None:
 def test_gearbox_gain3_without_the_tracking_is_caught_by_the_watchdog() -> None:
     """x 3 at 2 s (seed 0) with the loop-gain tracking off: the loop gain 4 diverges, the
     watchdog resets W twice (step x 0.25, loop gain ~1) and the loop re-converges."""
-    cfg = gearbox_run_config(seed=0, duration_s=4.1, change_at_s=2.0, change='gain3',
+    cfg = gearbox_three_orders_config(seed=0, duration_s=4.1, change_at_s=2.0, change='gain3',
                              controller_options={'gain_track': False})
     res = run(cfg, progress=False)
     assert not res.diverged and float(np.max(np.abs(res.u))) < 200.0

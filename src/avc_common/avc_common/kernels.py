@@ -94,7 +94,8 @@ def warm_up() -> None:
     scale_probe(x, 1.0, f(1), 0, f((n, 1)))
     controller_update(x, x, x, True, f((4, 1)), b3.copy(), 0.5, 0.0, 0.0, False, s3.copy(),
                       xe.copy(), True, 0, True, 0.0, False, 1e-6, 1.0, 1, s3.copy(), f((2, 2)),
-                      f((2, 1)), xe, 1.0, 0.0, 0.0, True, 1.0, True, f(4), 0.5, 0.9, 3.0, 3.0)
+                      f((2, 1)), xe, 1.0, 0.0, 0.0, True, 1.0, True, f(4), 0.5, 0.9, 3.0, 3.0,
+                      True)
     identify_frame(x, x, x, s3.copy(), xe.copy(), True, f((n, 1)), f((n, 1)), True, f((4, 1)),
                    b3.copy(), 0.5, 0.0, 0.0, False, s3.copy(), True, 1.0, 1.0, True, 0.5, 2,
                    1.0, 0.01, 0.01, 0.5, True, f(5))
@@ -648,14 +649,15 @@ def controller_update(e: np.ndarray, e_w: np.ndarray, e_s: np.ndarray, gated: bo
                       lam: float, q_reg: float, mu_q: float, normalize_q: bool,
                       leak_q: float, guarded: bool, guard: np.ndarray, guard_decay: float,
                       ref_decay: float, guard_factor: float,
-                      guard_hold: float) -> tuple[int, int, bool]:
+                      guard_hold: float, lms_w: bool) -> tuple[int, int, bool]:
     """AdaptiveController.update in one call (see its numpy form for the equations).
 
     (gated) the supervisor on the frame, W reset where the watchdog fired; (guarded) the
     ungated watchdog (:func:`guard_frame`), W reset when it fires; W adapted in the rows whose
     gate is open, unless the ungated watchdog fired (adapt: past adapt_after; first: samples of
     the frame before it; leak_w: the frame's leakage factor of W); then Q (q_method 1: LS, 2:
-    NLMS with the leakage factor leak_q, 0: none). flags (3, G): the supervisor's is_open,
+    NLMS with the leakage factor leak_q, 0: none); no W step when not lms_w (the caller makes
+    its Newton step). flags (3, G): the supervisor's is_open,
     fired, started. Returns (watchdog fires, gate openings, the ungated watchdog fired).
     """
     nj = w.shape[0]
@@ -677,7 +679,7 @@ def controller_update(e: np.ndarray, e_w: np.ndarray, e_s: np.ndarray, gated: bo
             for j in range(nj):
                 w[j] = 0.0
                 rows[j] = False
-    if adapt:
+    if adapt and lms_w:
         any_row = False
         for j in range(nj):
             any_row = any_row or rows[j]

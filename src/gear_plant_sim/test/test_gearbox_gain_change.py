@@ -88,9 +88,9 @@ def test_bad_schedules_are_refused(steps) -> None:
 def test_run_config_and_node_parameters_carry_the_change() -> None:
     from avc_bringup.graph_params import node_parameters
     from avc_bringup.pipeline import RunConfig
-    from avc_bringup.presets import gearbox_run_config
+    from avc_bringup.presets import gearbox_three_orders_config
 
-    run = gearbox_run_config(duration_s=2.0, change_at_s=0.5, change='gain0.3')
+    run = gearbox_three_orders_config(duration_s=2.0, change_at_s=0.5, change='gain0.3')
     assert run.change_sample == 15000  # 1 s of pre-identification first
     opts = node_parameters(run)['plant']['plant_options']
     assert opts['actuator_gain_steps'] == [[15000, 0.3]]
@@ -98,11 +98,11 @@ def test_run_config_and_node_parameters_carry_the_change() -> None:
     plant = make_plant('gearbox', **{**opts, 'fs': 10000.0})
     assert plant.actuator_gain_steps == ((15000, (0.3, 0.3)),)
     assert run.gearbox_plant_options()['actuator_gain_steps'] == ((15000, 0.3),)
-    flip = gearbox_run_config(change_at_s=0.5, change='sign-flip').gearbox_plant_options()
+    flip = gearbox_three_orders_config(change_at_s=0.5, change='sign-flip').gearbox_plant_options()
     assert flip['actuator_gain_steps'] == ((15000, -1.0),)
     with pytest.raises(ValueError, match="'delay6' is not supported on the gearbox"):
-        gearbox_run_config(change_at_s=0.5, change='delay6').validate()
+        gearbox_three_orders_config(change_at_s=0.5, change='delay6').validate()
     with pytest.raises(ValueError, match='either'):
-        gearbox_run_config(change_at_s=0.5, change='gain3',
+        gearbox_three_orders_config(change_at_s=0.5, change='gain3',
                            plant_options={'actuator_gain_steps': [[1, 2.0]]}).validate()
     RunConfig(change_at_s=0.5, change='delay6').validate()  # the FIR benchmark has it

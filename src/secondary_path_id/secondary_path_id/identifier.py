@@ -62,7 +62,13 @@ class IdentifierConfig:
     probe_variance: float = param(0.001, 'variance sigma^2 of the white probe v [actuator unit^2]',
                                   lo=0.0, hi=1e6)
     energy_ref: float = param(1.0, 'error level e_ref of the Eq. 19 gain g = e_w^2 / e_ref^2 '
-                              '[sensor unit]', lo=1e-12, hi=1e12)
+                              '[sensor unit]; 0: measured, e_ref^2 = the mean e_w^2 over the '
+                              'second half of the pre-identification (the uncontrolled level: '
+                              'g = 1 there, and g falls with the attenuation)', lo=0.0, hi=1e12)
+    energy_ref_factor: float = param(1.0, 'with energy_ref = 0: e_ref^2 = this factor x the '
+                                     'measured uncontrolled level (the probe is then at its '
+                                     'pre-identification size when the error is this many '
+                                     'times the uncontrolled power)', lo=1e-6, hi=1e6)
     gain_min: float = param(0.0, 'floor of the Eq. 19 gain g (0: the paper)', lo=0.0, hi=1e6)
     gain_max: float = param(1.0, 'ceiling of the Eq. 19 gain g (inf: the paper); bounds the probe '
                             'power so that a large error cannot feed back through it',
@@ -80,6 +86,15 @@ class IdentifierConfig:
                                 'to mu_s: W transients leave d + S*y in e_s that Q has not yet '
                                 'followed, which would otherwise swamp the probe', lo=0.0,
                                 hi=1.0)
+    control_step: float = param(1.0, 'S_hat step after a pre-identification (during control), '
+                                'relative to mu_s: while W converges, the change of the control '
+                                'leaves (S - S_hat) * y in e_s until Q follows it, far above '
+                                'the probe response; a full step turns it into S_hat noise',
+                                lo=0.0, hi=1.0)
+    preid_tail_step: float = param(1.0, 'S_hat step in the second half of the '
+                                   'pre-identification, relative to mu_s: the first half '
+                                   'converges, the second averages (the LMS misadjustment is '
+                                   'proportional to the step)', lo=0.0, hi=1.0)
     normalize_probe: bool = param(True, 'while W is held, S_hat step per unit of the probe power '
                                   'actually applied, mu_s / (L max(P(v\'), probe_floor '
                                   'sigma^2)), P(v\') averaged over gate_tau; else per unit '
@@ -157,6 +172,13 @@ class OnlineIdentifier:
         # Eq. 19 gain for the next frame (per actuator if decentralised): e_w(-1) = 0 -> v'(0) = 0.
         self.gain: float | np.ndarray = 0.0
         self.samples = 0  # samples identified so far
+        # e_ref^2 of the Eq. 19 gain; energy_ref = 0: measured over the second half of the
+        # pre-identification ([sum e_w^2, count] meanwhile, e_ref^2 = 1 until it is known)
+        if not config.energy_ref and not config.preid_samples:
+            raise ValueError('energy_ref = 0 (measured) needs a pre-identification '
+                             '(preid_samples > 0)')
+        self.energy_ref2 = config.energy_ref ** 2 if config.energy_ref else 1.0
+        self._ref_acc = [0.0, 0]
         self._pending: np.ndarray | None = None
         self._p_v: float | np.ndarray = (np.full(self.j, config.probe_variance)
                                          if config.decentralized else config.probe_variance)
@@ -243,9 +265,13 @@ class OnlineIdentifier:
                 self._s2 += step * grad
             self._hold[0] = max(0, self._hold[0] - n)
         if cfg.decentralized:
-            gain = np.einsum('nk,nk->k', e_w, e_w) / (n * cfg.energy_ref ** 2)
+            w_k = np.einsum('nk,nk->k', e_w, e_w)
+            self._measure_ref(n, float(w_k.sum()), e_w.size)
+            gain = w_k / (n * self.energy_ref2)
         else:
-            gain = float(np.vdot(e_w, e_w)) / (e_w.size * cfg.energy_ref ** 2)
+            w_sum = float(np.vdot(e_w, e_w))
+            self._measure_ref(n, w_sum, e_w.size)
+            gain = w_sum / (e_w.size * self.energy_ref2)
         self._finish(n, gain)
         return IdentifierOutput(e_w=e_w, e_s=e_s)
 
@@ -275,16 +301,19 @@ class OnlineIdentifier:
             sup.decentralized, self._s_open3,
             cfg.probe != 'off' or self.samples < cfg.preid_samples,
             (1.0 - cfg.leak_s) ** n if cfg.leak_s else 1.0,
-            cfg.mu_s / (cfg.taps * cfg.probe_variance) if cfg.probe_variance else 0.0,
+            self.step_size,
             cfg.normalize_probe, cfg.mu_s, cfg.taps, cfg.probe_variance, cfg.probe_floor,
             cfg.track_factor, (1.0 - 1.0 / cfg.gate_tau) ** n,
             self.samples + n > cfg.preid_samples, self._aux)
         if gate:
             sup.record(n, fires, starts)
+        if not cfg.energy_ref:
+            self._measure_ref(n, float(self._ww.sum()) if cfg.decentralized else w_sum,
+                              e_w.size)
         if cfg.decentralized:
-            self._finish(n, self._ww / (n * cfg.energy_ref ** 2))
+            self._finish(n, self._ww / (n * self.energy_ref2))
         else:  # _finish, inlined (per-sample frames)
-            gain = w_sum / (e_w.size * cfg.energy_ref ** 2)
+            gain = w_sum / (e_w.size * self.energy_ref2)
             # = min(max(gain, gain_min), gain_max) (the same result, NaN included; cheaper)
             if cfg.gain_min > gain:
                 gain = cfg.gain_min
@@ -360,6 +389,21 @@ class OnlineIdentifier:
         self._step_buf[:] = step
         return self._step_buf
 
+    def _measure_ref(self, n: int, w_sum: float, size: int) -> None:
+        """energy_ref = 0: accumulate e_w^2 over the frames in the second half of the
+        pre-identification; at its end e_ref^2 = their mean (called before ``samples`` moves)."""
+        if self.config.energy_ref:
+            return
+        pre = self.config.preid_samples
+        start, end = self.samples, self.samples + n
+        if start >= pre // 2 and end <= pre:
+            self._ref_acc[0] += w_sum
+            self._ref_acc[1] += size
+        if start < pre <= end:
+            acc, count = self._ref_acc
+            if count and acc > 0.0 and math.isfinite(acc):
+                self.energy_ref2 = self.config.energy_ref_factor * acc / count
+
     def _finish(self, n: int, gain: float | np.ndarray) -> None:
         """Clip the Eq. 19 gain for the next frame (mean e_w^2 / e_ref^2 of this frame);
         count the samples."""
@@ -394,10 +438,20 @@ class OnlineIdentifier:
 
     @property
     def step_size(self) -> float:
-        """The applied LMS step mu_s / (L_s sigma^2) (0 when the probe variance is 0)."""
+        """The applied LMS step mu_s / (L_s sigma^2) (0 when the probe variance is 0), times
+        preid_tail_step in the second half of a pre-identification and control_step from its
+        end on (by this frame's first sample)."""
         cfg = self.config
         var = cfg.probe_variance
-        return 0.0 if var == 0 else cfg.mu_s / (cfg.taps * var)
+        if var == 0:
+            return 0.0
+        step = cfg.mu_s / (cfg.taps * var)
+        pre = cfg.preid_samples
+        if pre and self.samples >= pre and cfg.control_step != 1.0:
+            step = step * cfg.control_step
+        elif pre and pre // 2 <= self.samples < pre and cfg.preid_tail_step != 1.0:
+            step = step * cfg.preid_tail_step
+        return step
 
 
 def delta_s_db(s_true: np.ndarray, s_hat: np.ndarray) -> float:

@@ -59,6 +59,18 @@ EXTRAS = {
 }
 
 
+def order_taper(f: np.ndarray, cutoff_hz: float | None, fade_hz: float) -> np.ndarray:
+    """The tacho amplitude taper of the orders at f [Hz]: 1 up to cutoff - fade, a raised
+    cosine down to 0 at the cut-off, 0 above (all ones without a cut-off)."""
+    f = np.asarray(f, dtype=float)
+    if cutoff_hz is None:
+        return np.ones_like(f)
+    if fade_hz <= 0.0:
+        return (f < cutoff_hz).astype(float)
+    t = np.clip((cutoff_hz - f) / fade_hz, 0.0, 1.0)
+    return 0.5 - 0.5 * np.cos(np.pi * t)
+
+
 class GearboxPlant:
     """Gearbox plant: 2 actuators on the driven shaft, error sensors s3/s4 (SPEC §1).
 
@@ -92,6 +104,19 @@ class GearboxPlant:
         prestress; −1: the coil leads swapped) while the commanded current and its limit stay.
         Applied per sample, so the run does not depend on the frame partition; ``reset``
         restarts the schedule (factor 1 before the first step).
+    :param order_cutoff_hz: the tacho amplitude of harmonic h is multiplied by a taper of
+        h f_m: 1 up to ``order_cutoff_hz - order_fade_hz``, a raised cosine down to 0 at
+        ``order_cutoff_hz``, 0 above (None: no taper). A controller whose reference amplitude
+        is an order's weight (the Newton step of anc_controller) then fades the control of an
+        order that crosses the cut-off during a speed change in or out with it.
+    :param order_fade_hz: width of the taper's raised-cosine band [Hz].
+    :param reference_fade: when the tacho amplitudes change (a speed change: taper,
+        'inverse-s'), they move linearly from the old to the new values over this many samples
+        (0: at once), so that no amplitude, and no control of a fading order, steps.
+    :param speed_ramps: linear speed ramps (start sample, end sample, rpm at the end): the
+        speed goes linearly (in rpm) from the speed at the start sample to the end rpm, with
+        the mesh phase integrated exactly (quadratic within the ramp); sorted, not overlapping.
+        The speed-dependent amplitudes follow frame by frame (at each frame's first sample).
 
     Extras of every frame (arrays of n rows): 'sensors' (4: s1..s4 as sampled, with noise),
     'accel' (4: unfiltered housing y accelerations), 'housing_disp' (4: housing y of S1R, S1B,
@@ -123,6 +148,10 @@ class GearboxPlant:
         psi0: float = 0.0,
         sample_products: bool | None = None,
         actuator_gain_steps: Sequence[tuple[int, float | Sequence[float]]] = (),
+        order_cutoff_hz: float | None = None,
+        order_fade_hz: float = 0.0,
+        reference_fade: int = 0,
+        speed_ramps: Sequence[tuple[int, int, float]] = (),
     ) -> None:
         self.params = GearboxParams() if params is None else params
         if reference not in ('tacho', 'accel'):
@@ -170,6 +199,16 @@ class GearboxPlant:
         self._delayed = DelayedReference(2, reference_delay)
         self._buffers: dict[int, np.ndarray] = {}
         self._gain_steps = self._gain_schedule(actuator_gain_steps)
+        if order_cutoff_hz is not None and not 0.0 < order_cutoff_hz <= fs / 2:
+            raise ValueError(f'order_cutoff_hz must be in (0, fs/2 = {fs / 2:g}] Hz, got '
+                             f'{order_cutoff_hz!r}')
+        if not 0.0 <= order_fade_hz <= (order_cutoff_hz or 0.0) or int(reference_fade) < 0:
+            raise ValueError('order_fade_hz must be in [0, order_cutoff_hz] and reference_fade '
+                             f'>= 0, got {order_fade_hz!r}, {reference_fade!r}')
+        self.order_cutoff_hz = None if order_cutoff_hz is None else float(order_cutoff_hz)
+        self.order_fade_hz = float(order_fade_hz)
+        self.reference_fade = int(reference_fade)
+        self._ramps = self._ramp_schedule(speed_ramps)
         self.reset(from_static)
 
     # ------------------------------------------------------------------ Plant protocol
@@ -200,7 +239,7 @@ class GearboxPlant:
             return tacho_reference(
                 self._phase(self._n * self.R + self.R * np.arange(n)),
                 self.harmonics,
-                self._ref_gains,
+                self._frame_gains(n),
             )
         return self._delayed.get(n)
 
@@ -213,9 +252,9 @@ class GearboxPlant:
         u_max = self._u_max
         u_sat = np.minimum(np.maximum(u, -u_max), u_max)
         force = self._apply_gain(u_sat)
-        k0 = self._n * self.R - self._anchor_k
-        # phase c = c_anchor + f_m h (k − k_anchor) at the n R + 1 sub-step boundaries
-        c = self._anchor_c + self._fm_h * np.arange(k0, k0 + n * self.R + 1, dtype=np.float64)
+        k0 = self._n * self.R
+        # the mesh phase at the n R + 1 sub-step boundaries
+        c = self._phase(np.arange(k0, k0 + n * self.R + 1))
         sch = self.stepper.schedule(c)
         out = self._advance('_z', force, sch)
         noise = None
@@ -233,6 +272,8 @@ class GearboxPlant:
             out['actuator_force'] = force.copy()
         self._n += n
         self._advance_gain(self._n)  # a step at the next sample is in force from now on
+        if self._ramps:
+            self._sync_speed()
         if self.reference_kind == 'accel':
             self._delayed.push(out['sensors'][:, 0:2])
         return PlantFrame(error=out['sensors'][:, 2:4].copy(), disturbance=dist, extras=out)
@@ -279,11 +320,14 @@ class GearboxPlant:
         self._rpm = self._rpm0
         if self._T_l != self.params.T_l:
             self.set_load(self.params.T_l)
-        self._anchor_c = self.psi0
-        self._anchor_k = 0
         self._fm_h = self.params.mesh_frequency(self._rpm) / (self.fs * self.R)
+        self._segments(0, self.psi0, self._fm_h)
         self._check_speed()
+        self._gains_from = self._gains_to = None
+        self._fade_k0 = 0
         self._update_reference_gains()
+        if self._ramps:
+            self._sync_speed()
         self._rng = np.random.Generator(np.random.PCG64(self.seed))
         self._z = self._initial_state(from_static)
         self._zd = self._z.copy()
@@ -295,11 +339,10 @@ class GearboxPlant:
     def set_speed(self, rpm: float) -> None:
         """Change the motor speed from the next frame on; the mesh phase stays continuous."""
         K = self._n * self.R
-        self._anchor_c = float(self._phase(np.array([K]))[0])
-        self._anchor_k = K
         self._rpm = float(rpm)
         self._fm_h = self.params.mesh_frequency(self._rpm) / (self.fs * self.R)
         self._check_speed()
+        self._segments(K, float(self._phase(np.array([K]))[0]), self._fm_h)
         self._update_reference_gains()
 
     @property
@@ -365,15 +408,29 @@ class GearboxPlant:
         return u_sat * g
 
     def _update_reference_gains(self) -> None:
+        """The tacho amplitudes at the current speed (reference_gain times the order taper);
+        with ``reference_fade`` a change starts a fade from the amplitudes in force now."""
         g = self.reference_gain
+        f = self.mesh_frequency * np.asarray(self.harmonics, dtype=float)
         if isinstance(g, tuple):
-            self._ref_gains = np.asarray(g, dtype=float)
+            gains = np.asarray(g, dtype=float)
         elif g == 'inverse-s':
-            f = self.mesh_frequency * np.asarray(self.harmonics, dtype=float)
             S = frf_discrete(self.core.rm, self.fs, f)[:, 2:4, :]  # (H, K=2, J=2)
-            self._ref_gains = 1.0 / np.linalg.svd(S, compute_uv=False)[:, 0]
+            gains = 1.0 / np.linalg.svd(S, compute_uv=False)[:, 0]
         else:
-            self._ref_gains = None
+            gains = None
+        if self.order_cutoff_hz is not None:
+            gains = (np.ones(len(f)) if gains is None else gains) * self.order_taper(f)
+        old = self._ref_gains
+        if self.reference_fade and old is not None and gains is not None and self._n > 0:
+            now = self._frame_gains(1)
+            self._gains_from = (now if now.ndim == 1 else now[0]).copy()
+            self._fade_k0 = self._n
+        self._ref_gains = gains
+
+    def order_taper(self, f: np.ndarray) -> np.ndarray:
+        """The cut-off taper of this plant at f [Hz] (:func:`order_taper`)."""
+        return order_taper(f, self.order_cutoff_hz, self.order_fade_hz)
 
     def _check_speed(self) -> None:
         if not 0.0 <= self._fm_h < self.params.max_phase_step:
@@ -384,8 +441,80 @@ class GearboxPlant:
 
     def _phase(self, k: np.ndarray) -> np.ndarray:
         """Accumulated mesh phase [cycles] at the sub-step indices k (float64, exact formula):
-        c = c_anchor + f_m h (k − k_anchor); the anchor moves at every speed change."""
-        return self._anchor_c + self._fm_h * (k - self._anchor_k).astype(np.float64)
+        c = c_a + f_a (k − k_a) + a (k − k_a)^2 / 2 on the segment (k_a, c_a, f_a, a) that holds
+        k (a = 0 at constant speed; a new segment at every speed change and ramp end)."""
+        seg = self._seg
+        i = np.searchsorted(seg[0], k, side='right') - 1 if len(seg[0]) > 1 else 0
+        dk = (k - seg[0][i]).astype(np.float64)
+        c = seg[1][i] + seg[2][i] * dk
+        if self._ramps:
+            c = c + 0.5 * seg[3][i] * dk * dk
+        return c
+
+    def _segments(self, K: int, c_K: float, f_K: float) -> None:
+        """The phase segments from sub-step K on: constant f_K, then the ramps after K."""
+        segs = [(K, c_K, f_K, 0.0)]
+        for ks, ke, f1 in self._ramps:
+            if ke <= K:
+                continue
+            s0 = max(ks, K)
+            k_l, c_l, f_l, a_l = segs[-1]
+            dk = s0 - k_l
+            c0, f0 = c_l + f_l * dk + 0.5 * a_l * dk * dk, f_l + a_l * dk
+            a = (f1 - f0) / (ke - s0)
+            if s0 == k_l:
+                segs[-1] = (s0, c0, f0, a)
+            else:
+                segs.append((s0, c0, f0, a))
+            de = ke - s0
+            segs.append((ke, c0 + f0 * de + 0.5 * a * de * de, f1, 0.0))
+        self._seg = (np.array([s[0] for s in segs], dtype=np.int64),
+                     *(np.array([s[m] for s in segs]) for m in (1, 2, 3)))
+
+    def _ramp_schedule(self, ramps: Sequence[tuple[int, int, float]]
+                       ) -> list[tuple[int, int, float]]:
+        """Validated ramps as (start, end) sub-steps and the end's f_m h per sub-step."""
+        out: list[tuple[int, int, float]] = []
+        last = -1
+        for item in ramps:
+            try:
+                k0, k1, rpm = item
+            except (TypeError, ValueError):
+                raise ValueError(f'speed_ramps: each ramp is (start sample, end sample, rpm), '
+                                 f'got {item!r}') from None
+            if not (int(k0) == k0 and int(k1) == k1 and 0 <= k0 < k1 and k0 >= last):
+                raise ValueError(f'speed_ramps: bad ramp {item!r} (integer samples, start < end, '
+                                 'sorted, not overlapping)')
+            f1 = self.params.mesh_frequency(float(rpm)) / (self.fs * self.R)
+            if not (float(rpm) > 0 and 0.0 <= f1 < self.params.max_phase_step):
+                raise ValueError(f'speed_ramps: rpm {rpm!r} outside the model\'s range')
+            out.append((int(k0) * self.R, int(k1) * self.R, f1))
+            last = int(k1)
+        return out
+
+    def _sync_speed(self) -> None:
+        """With ramps: the speed at the next sample (the frame's first) becomes the speed of
+        the speed-dependent quantities (rpm, f_m, the tacho amplitudes)."""
+        K = self._n * self.R
+        seg = self._seg
+        i = int(np.searchsorted(seg[0], K, side='right') - 1)
+        f = float(seg[2][i] + seg[3][i] * (K - seg[0][i]))
+        if f != self._fm_h:
+            self._fm_h = f
+            self._rpm = f * self.fs * self.R / self.params.mesh_frequency(1.0)
+            self._update_reference_gains()
+
+    def _frame_gains(self, n: int) -> np.ndarray | None:
+        """The tacho amplitudes of the frame's n samples: (H,), or (n, H) while a fade from
+        the old to the new amplitudes runs (``reference_fade``)."""
+        if self._gains_from is None:
+            return self._ref_gains
+        t = (self._n - self._fade_k0 + 1 + np.arange(n)) / self.reference_fade
+        if t[0] >= 1.0:
+            self._gains_from = None
+            return self._ref_gains
+        t = np.minimum(t, 1.0)[:, None]
+        return self._gains_from + t * (self._ref_gains - self._gains_from)
 
     def _initial_state(self, from_static: bool) -> np.ndarray:
         rm = self.core.rm

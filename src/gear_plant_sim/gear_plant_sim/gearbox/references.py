@@ -17,16 +17,22 @@ def tacho_reference(
 ) -> np.ndarray:
     """(n, 2 H) reference a_h [cos(2π h ψ), sin(2π h ψ)] for h in harmonics; ψ in cycles.
 
-    ``gains`` are the amplitudes a_h (default 1). With a filtered-x LMS the adaptation rate of
-    harmonic h scales with a_h², so a_h sets a per-harmonic step size.
+    ``gains`` are the amplitudes a_h (default 1): (H,), or (n, H) per sample (a fade). With a
+    filtered-x LMS the adaptation rate of harmonic h scales with a_h², so a_h sets a
+    per-harmonic step size; for the Newton step of anc_controller a_h is the order's weight.
     """
     frac = phase_cycles - np.floor(phase_cycles)
+    h = np.asarray(harmonics, dtype=np.float64)
+    arg = 2.0 * np.pi * ((h[None, :] * frac[:, None]) % 1.0)  # (n, H), one array call each
+    if gains is None:
+        a = 1.0
+    elif np.ndim(gains) == 2:
+        a = np.asarray(gains, dtype=float)
+    else:
+        a = np.asarray(gains, dtype=float)[None, :]
     out = np.empty((len(phase_cycles), 2 * len(harmonics)))
-    for j, h in enumerate(harmonics):
-        arg = 2.0 * np.pi * ((h * frac) % 1.0)
-        a = 1.0 if gains is None else float(gains[j])
-        out[:, 2 * j] = a * np.cos(arg)
-        out[:, 2 * j + 1] = a * np.sin(arg)
+    out[:, 0::2] = a * np.cos(arg)
+    out[:, 1::2] = a * np.sin(arg)
     return out
 
 

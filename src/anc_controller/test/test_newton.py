@@ -1,0 +1,121 @@
+"""The Newton step of W (anc_controller.newton) and its use by AdaptiveController."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from anc_controller.fxlms import AdaptiveController, ControllerConfig
+from anc_controller.newton import newton_direction
+
+
+def _problem(rng: np.random.Generator, m: int = 200, k: int = 2, j: int = 2, i: int = 4):
+    xf2 = rng.standard_normal((m * k, j * i))
+    e0 = rng.standard_normal((m, k))
+    return xf2, e0, (j, i, 1)
+
+
+def test_one_full_step_is_the_least_squares_solution() -> None:
+    rng = np.random.default_rng(0)
+    xf2, e0, shape = _problem(rng)
+    w2 = np.zeros((shape[0], shape[1]))
+    step = newton_direction(xf2, e0, w2, np.ones(shape[1]), shape, 2, 0.0)
+    want = np.linalg.lstsq(xf2, -e0.reshape(-1), rcond=None)[0]
+    np.testing.assert_allclose(-step.reshape(-1), want, rtol=1e-9, atol=1e-12)
+
+
+def test_the_step_is_scale_free_per_block() -> None:
+    """Scaling one block's filtered references (a weak path) by 1e-3 scales its W by 1e3 and
+    changes nothing else: every order converges at the same rate."""
+    rng = np.random.default_rng(1)
+    xf2, e0, shape = _problem(rng)
+    w2 = np.zeros((shape[0], shape[1]))
+    p = np.ones(shape[1])
+    base = newton_direction(xf2, e0, w2, p, shape, 2, 1e-3)
+    cols = np.zeros((shape[0], shape[1]), dtype=bool)
+    cols[:, 2:4] = True  # block 1 (channels 2, 3) for both actuators
+    scaled = xf2.copy()
+    scaled[:, cols.reshape(-1)] *= 1e-3
+    weak = newton_direction(scaled, e0, w2, p, shape, 2, 1e-3)
+    np.testing.assert_allclose(weak[cols.reshape(shape[0], -1)] * 1e-3,
+                               base[cols.reshape(shape[0], -1)], rtol=1e-6)
+    np.testing.assert_allclose(weak[~cols], base[~cols], rtol=1e-6)
+
+
+def test_a_faded_order_is_cancelled_in_proportion_to_its_weight() -> None:
+    """A block with reference amplitude c (power c^2) converges to about c x its cancelling
+    W times the amplitude (the fade term c (1 - c) of the effort weight); c = 0: W leaks."""
+    rng = np.random.default_rng(2)
+    n, k = 400, 2
+    t = np.arange(n)
+    s = rng.standard_normal((k, 2)) + 1j * rng.standard_normal((k, 2))  # 2x2 path at the tone
+    d_line = rng.standard_normal(k) + 1j * rng.standard_normal(k)
+    for c in (1.0, 0.5, 0.1):
+        x = c * np.stack([np.cos(0.3 * t), np.sin(0.3 * t)], axis=1)  # one order, amplitude c
+        z = (x[:, 0] - 1j * x[:, 1]) / c if c else np.zeros(n)  # e^{-i w t}
+        # filtered references: the response of W[j, i] at sensor k is Re(s[k, j] conj(...))
+        xf = np.empty((n, k, 2, 2))
+        for jj in range(2):
+            xf[:, :, jj, 0] = np.real(np.outer(c * np.conj(z), s[:, jj]))
+            xf[:, :, jj, 1] = np.real(np.outer(-1j * c * np.conj(z), s[:, jj]))
+        d = np.real(np.outer(np.conj(z), d_line))
+        w = np.zeros((2, 2))
+        for _ in range(30):
+            e = d + np.einsum('nkji,ji->nk', xf, w)
+            step = newton_direction(xf.reshape(n * k, 4), e, w, np.mean(x * x, axis=0),
+                                    (2, 2, 1), 2, 1e-6)
+            w -= 0.5 * step
+        e = d + np.einsum('nkji,ji->nk', xf, w)
+        cancelled = 1.0 - np.sqrt(np.mean(e ** 2) / np.mean(d ** 2))
+        assert cancelled == pytest.approx(c, abs=0.1), c  # per direction: lambda / (lambda + delta)
+    w = np.ones((2, 2))
+    step = newton_direction(np.zeros((2 * n, 4)), np.zeros((n, 2)), w, np.zeros(2),
+                            (2, 2, 1), 2, 1e-6)
+    np.testing.assert_allclose(step, w)  # no reference: pure leakage, W <- (1 - mu) W
+
+
+def _loop(fast: bool, w_step: str, frames: int = 12, n: int = 64) -> tuple[np.ndarray, float]:
+    """Two tones, 2 x 2 FIR paths with a large spread of gains, S_hat = S."""
+    rng = np.random.default_rng(5)
+    s = rng.standard_normal((2, 2, 8)) * np.array([[1.0], [0.2]])[None, :, :]
+    i = 4
+    cfg = ControllerConfig(method='fxlms', taps_w=1, taps_q=1, mu_w=0.5 if w_step == 'newton'
+                           else 0.002, gate=False, watchdog_factor=0.0, w_step=w_step,
+                           newton_reg=1e-6)
+    ctl = AdaptiveController(cfg, i, 2, 2, 8, fixed_s_hat=s, fast=fast)
+    t = np.arange(frames * n)
+    x_all = np.stack([np.cos(0.4 * t), np.sin(0.4 * t), np.cos(1.1 * t), np.sin(1.1 * t)], 1)
+    d_all = np.stack([np.sin(0.4 * t + 1) + 0.3 * np.cos(1.1 * t),
+                      0.5 * np.cos(0.4 * t) - np.sin(1.1 * t + 2)], 1)
+    u_hist = np.zeros((8, 2))
+    e_all = np.zeros_like(d_all)
+    for f in range(frames):
+        sl = slice(f * n, (f + 1) * n)
+        out = ctl.control(x_all[sl])
+        y = out.y
+        e = d_all[sl].copy()
+        for m in range(n):
+            u_hist = np.roll(u_hist, 1, axis=0)
+            u_hist[0] = y[m]
+            e[m] += np.einsum('kjl,lj->k', s, u_hist)
+        ctl.update(e, e, e)
+        e_all[sl] = e
+    last = slice((frames - 2) * n, frames * n)
+    att = 10 * np.log10(np.mean(d_all[last] ** 2) / np.mean(e_all[last] ** 2))
+    return ctl.w.copy(), float(att)
+
+
+def test_newton_converges_where_lms_is_slow_and_both_forms_agree() -> None:
+    w_np, att_newton = _loop(False, 'newton')
+    w_fast, att_fast = _loop(True, 'newton')
+    np.testing.assert_allclose(w_fast, w_np, rtol=1e-8, atol=1e-10)
+    _, att_lms = _loop(True, 'lms')
+    assert att_newton > 30.0 and att_fast == pytest.approx(att_newton, abs=1e-6)
+    assert att_lms < att_newton - 15.0  # the weak path's direction is seconds away for LMS
+
+
+def test_newton_refuses_what_it_replaces() -> None:
+    for bad in ({'leak_w': 1e-3}, {'normalized': True}):
+        cfg = ControllerConfig(taps_w=1, taps_q=1, w_step='newton', **bad)
+        with pytest.raises(ValueError, match='newton'):
+            AdaptiveController(cfg, 2, 2, 2, 8)
