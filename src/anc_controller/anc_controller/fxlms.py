@@ -98,6 +98,12 @@ class ControllerConfig:
                               'one order)', lo=1, hi=4096, read_only=True)
     newton_reg: float = param(1e-3, 'effort weight of each Newton block relative to its mean '
                               'path gain, per unit reference power', lo=0.0, hi=1e6)
+    force_limit: float = param(0.0, "w_step='newton': while the peak |y| of a frame exceeds "
+                               'this [actuator unit], the effort weight doubles per frame (and '
+                               'falls back by 0.8 per frame to newton_reg below it), so that a '
+                               'path too weak for the disturbance is controlled as far as the '
+                               'force allows instead of winding W up against the drive limit; '
+                               '0: off', lo=0.0, hi=1e12)
     norm_eps: float = param(1e-6, 'regularisation eps of the normalised steps', lo=0.0, hi=1e6)
     decentralized: bool = param(False, 'adapt only W_jj and Q_kk (needs I = J = K): one loop per '
                                 'reference/actuator/sensor triple', read_only=True)
@@ -562,6 +568,8 @@ class AdaptiveController:
                              f'got {self.fixed_s_hat.shape}')
         self.use_q = bool(config.method == 'modified')
         self._newton = config.w_step == 'newton'
+        self.effort_scale = 1.0  # the Newton effort weight is newton_reg x this (force_limit)
+        self._y_peak = 0.0  # peak |y| of the frame last passed to control()
         if self._newton and (config.decentralized or config.normalized or config.leak_w):
             raise ValueError("w_step='newton' has its own normalisation and effort weight: it "
                              'takes neither decentralized, normalized nor leak_w')
@@ -678,6 +686,8 @@ class AdaptiveController:
         if self.fast:
             s_hat = kernels.as_input(s_hat)
             out = self._control_fast(kernels.as_input(x), s_hat)
+            if self._newton and self.config.force_limit:
+                self._y_peak = float(np.max(np.abs(out.y), initial=0.0))
             if self._tracker is not None:
                 # S_hat * y now: the caller may update its S_hat before update() (in place)
                 self._s_y = kernels.fir_lines(s_hat, self._ye, len(x)).T
@@ -701,6 +711,8 @@ class AdaptiveController:
         # xf[n, (k, j), i] = sum_l S_hat[k, j, l] x_i(n - l)
         xf = s_hat.reshape(self.k * self.j, -1) @ self._taps(win, self.taps_s).transpose(0, 2, 1)
         self._xf_line.push(xf.reshape(n, -1))
+        if self._newton and cfg.force_limit:
+            self._y_peak = float(np.max(np.abs(y), initial=0.0))
         return ControlOutput(y=y, q=q)
 
     def update(self, e: np.ndarray, e_w: np.ndarray, e_s: np.ndarray) -> None:
@@ -785,9 +797,14 @@ class AdaptiveController:
         """W <- W - mu dW with the Newton direction of the frame (anc_controller.newton):
         xf2 (m K, J I L_w) the filtered-reference rows, eps (m, K), x (m, I) the references."""
         cfg = self.config
+        if cfg.force_limit:
+            if self._y_peak > cfg.force_limit:
+                self.effort_scale = min(self.effort_scale * 2.0, 1e12)
+            elif self.effort_scale > 1.0:
+                self.effort_scale = max(1.0, self.effort_scale * 0.8)
         power = np.einsum('ni,ni->i', x, x) / max(len(x), 1)
-        step = newton_direction(xf2, eps, self._w2, power, self.w.shape, cfg.newton_block,
-                                cfg.newton_reg)
+        reg = cfg.newton_reg * self.effort_scale if cfg.newton_reg else 1e-12 * self.effort_scale
+        step = newton_direction(xf2, eps, self._w2, power, self.w.shape, cfg.newton_block, reg)
         if step is not None:
             self._w2 -= self._mu_w() * step
 

@@ -95,6 +95,10 @@ GEARBOX_CONTROL_STEP = 0.01
 #: Probe variance of the pre-identification [N^2] and the Eq. 19 reference factor.
 GEARBOX_ALL_PROBE_VARIANCE = 100.0
 GEARBOX_ENERGY_REF_FACTOR = 6.0
+#: The control-phase probe's response at most this fraction of the uncontrolled error power.
+GEARBOX_PROBE_RATIO = 1.0
+#: The Newton step's effort weight rises while the control's peak exceeds this [N] (of 200 N).
+GEARBOX_FORCE_LIMIT = 180.0
 
 
 def gearbox_plant_options(**overrides: Any) -> dict[str, Any]:
@@ -248,11 +252,13 @@ def gearbox_run_config(*, orders: str | tuple[int, ...] = 'auto',
     # no ungated watchdog: its reference is the converged error level, 40x below d once every
     # order is cancelled, so a speed step fires it and its resets then never let W re-converge
     controller = {'gate': False, 'watchdog_factor': 0.0, 'watchdog_ungated': False,
-                  'w_step': 'newton', 'newton_reg': GEARBOX_NEWTON_REG}
+                  'w_step': 'newton', 'newton_reg': GEARBOX_NEWTON_REG,
+                  'force_limit': GEARBOX_FORCE_LIMIT}
     controller.update(overrides.pop('controller_options', {}) or {})
     identifier = {'energy_ref': 0.0 if online else 1.0, 'gate': False, 'watchdog_factor': 0.0,
                   'normalize_probe': False, 'control_step': GEARBOX_CONTROL_STEP,
-                  'energy_ref_factor': GEARBOX_ENERGY_REF_FACTOR}
+                  'energy_ref_factor': GEARBOX_ENERGY_REF_FACTOR, 'probe_weight': 'q',
+                  'probe_ratio': GEARBOX_PROBE_RATIO}
     identifier.update(overrides.pop('identifier_options', {}) or {})
     cfg = RunConfig(plant='gearbox', method=method, fs=10_000.0, frame=GEARBOX_ALL_FRAME,
                     duration_s=2.0, preid_s=GEARBOX_PREID_S if online else 0.0, seed=0,

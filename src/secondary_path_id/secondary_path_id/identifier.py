@@ -69,6 +69,18 @@ class IdentifierConfig:
                                      'measured uncontrolled level (the probe is then at its '
                                      'pre-identification size when the error is this many '
                                      'times the uncontrolled power)', lo=1e-6, hi=1e6)
+    probe_weight: str = param('e_w', "the error whose energy weights the probe (Eq. 19): "
+                              "'e_w' (the paper), or 'q' (the part of e_w the reference "
+                              "predicts, q = Q * x + S_hat * y from the controller: the "
+                              "residual of the controlled orders, without the probe's own "
+                              "unmodelled response, which otherwise holds a loud probe up "
+                              "while S_hat is wrong); not with decentralized",
+                              choices=('e_w', 'q'), read_only=True)
+    probe_ratio: float = param(0.0, 'with energy_ref = 0: cap the Eq. 19 gain so that the '
+                               'modelled probe response is at most this fraction of the '
+                               'uncontrolled error power, both measured in the second half of '
+                               'the pre-identification (gain_max = sqrt(ratio P(e_w) / '
+                               'P(S_hat v\'))); 0: no cap (gain_max alone)', lo=0.0, hi=1e6)
     gain_min: float = param(0.0, 'floor of the Eq. 19 gain g (0: the paper)', lo=0.0, hi=1e6)
     gain_max: float = param(1.0, 'ceiling of the Eq. 19 gain g (inf: the paper); bounds the probe '
                             'power so that a large error cannot feed back through it',
@@ -128,6 +140,11 @@ def _identifier_output(e_w: np.ndarray, e_s: np.ndarray, _new=object.__new__) ->
     return out
 
 
+def _sum_squares(q: np.ndarray | None) -> float:
+    """sum q^2 of a frame (0 without q)."""
+    return 0.0 if q is None else float(np.vdot(q, q))
+
+
 class OnlineIdentifier:
     """LMS identification of S_hat from the probe it injects; see the module docstring."""
 
@@ -178,7 +195,15 @@ class OnlineIdentifier:
             raise ValueError('energy_ref = 0 (measured) needs a pre-identification '
                              '(preid_samples > 0)')
         self.energy_ref2 = config.energy_ref ** 2 if config.energy_ref else 1.0
-        self._ref_acc = [0.0, 0]
+        self._ref_acc = [0.0, 0, 0.0]  # sum e_w^2, count, sum (S_hat v')^2
+        self.gain_max = config.gain_max  # the ceiling in force (probe_ratio may lower it)
+        # probe_weight 'q': the energy of q weights the probe (sum q^2 of a frame; 0 without q)
+        self._weight_q = None
+        if config.probe_weight == 'q':
+            if config.decentralized or not config.use_q:
+                raise ValueError("probe_weight 'q' needs use_q and one common probe gain "
+                                 '(not decentralized)')
+            self._weight_q = _sum_squares
         self._pending: np.ndarray | None = None
         self._p_v: float | np.ndarray = (np.full(self.j, config.probe_variance)
                                          if config.decentralized else config.probe_variance)
@@ -266,11 +291,12 @@ class OnlineIdentifier:
             self._hold[0] = max(0, self._hold[0] - n)
         if cfg.decentralized:
             w_k = np.einsum('nk,nk->k', e_w, e_w)
-            self._measure_ref(n, float(w_k.sum()), e_w.size)
+            self._measure_ref(n, float(w_k.sum()), e, e_w)
             gain = w_k / (n * self.energy_ref2)
         else:
-            w_sum = float(np.vdot(e_w, e_w))
-            self._measure_ref(n, w_sum, e_w.size)
+            w_sum = float(np.vdot(e_w, e_w)) if self._weight_q is None else \
+                self._weight_q(q)
+            self._measure_ref(n, w_sum, e, e_w)
             gain = w_sum / (e_w.size * self.energy_ref2)
         self._finish(n, gain)
         return IdentifierOutput(e_w=e_w, e_s=e_s)
@@ -307,9 +333,10 @@ class OnlineIdentifier:
             self.samples + n > cfg.preid_samples, self._aux)
         if gate:
             sup.record(n, fires, starts)
+        if self._weight_q is not None:
+            w_sum = self._weight_q(q)
         if not cfg.energy_ref:
-            self._measure_ref(n, float(self._ww.sum()) if cfg.decentralized else w_sum,
-                              e_w.size)
+            self._measure_ref(n, float(self._ww.sum()) if cfg.decentralized else w_sum, e, e_w)
         if cfg.decentralized:
             self._finish(n, self._ww / (n * self.energy_ref2))
         else:  # _finish, inlined (per-sample frames)
@@ -317,8 +344,8 @@ class OnlineIdentifier:
             # = min(max(gain, gain_min), gain_max) (the same result, NaN included; cheaper)
             if cfg.gain_min > gain:
                 gain = cfg.gain_min
-            if cfg.gain_max < gain:
-                gain = cfg.gain_max
+            if self.gain_max < gain:
+                gain = self.gain_max
             self.gain = gain
             self.samples += n
             self._pending = None
@@ -389,29 +416,38 @@ class OnlineIdentifier:
         self._step_buf[:] = step
         return self._step_buf
 
-    def _measure_ref(self, n: int, w_sum: float, size: int) -> None:
-        """energy_ref = 0: accumulate e_w^2 over the frames in the second half of the
-        pre-identification; at its end e_ref^2 = their mean (called before ``samples`` moves)."""
-        if self.config.energy_ref:
+    def _measure_ref(self, n: int, w_sum: float, e: np.ndarray, e_w: np.ndarray) -> None:
+        """energy_ref = 0: accumulate e_w^2 (and, for probe_ratio, (e - e_w)^2 = (S_hat v')^2)
+        over the frames in the second half of the pre-identification; at its end e_ref^2 =
+        energy_ref_factor x the mean e_w^2 and the gain ceiling from probe_ratio (called before
+        ``samples`` moves on)."""
+        cfg = self.config
+        if cfg.energy_ref:
             return
-        pre = self.config.preid_samples
+        pre = cfg.preid_samples
         start, end = self.samples, self.samples + n
         if start >= pre // 2 and end <= pre:
-            self._ref_acc[0] += w_sum
-            self._ref_acc[1] += size
+            acc = self._ref_acc
+            acc[0] += w_sum
+            acc[1] += e_w.size
+            if cfg.probe_ratio:
+                r = e - e_w
+                acc[2] += float(np.vdot(r, r))
         if start < pre <= end:
-            acc, count = self._ref_acc
-            if count and acc > 0.0 and math.isfinite(acc):
-                self.energy_ref2 = self.config.energy_ref_factor * acc / count
+            w_acc, count, v_acc = self._ref_acc
+            if count and w_acc > 0.0 and math.isfinite(w_acc):
+                self.energy_ref2 = cfg.energy_ref_factor * w_acc / count
+                if cfg.probe_ratio and v_acc > 0.0 and math.isfinite(v_acc):
+                    self.gain_max = min(cfg.gain_max, math.sqrt(cfg.probe_ratio * w_acc / v_acc))
 
     def _finish(self, n: int, gain: float | np.ndarray) -> None:
         """Clip the Eq. 19 gain for the next frame (mean e_w^2 / e_ref^2 of this frame);
         count the samples."""
         cfg = self.config
         if cfg.decentralized:
-            self.gain = np.clip(gain, cfg.gain_min, cfg.gain_max)
+            self.gain = np.clip(gain, cfg.gain_min, self.gain_max)
         else:
-            self.gain = min(max(gain, cfg.gain_min), cfg.gain_max)
+            self.gain = min(max(gain, cfg.gain_min), self.gain_max)
         self.samples += n
         self._pending = None
 
