@@ -42,6 +42,7 @@ import pathlib
 import platform
 import sys
 import time
+import warnings
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
@@ -50,7 +51,12 @@ os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 import numpy as np
 
 from avc_bringup import pipeline, spectra
-from avc_bringup.gearbox_report import ORDER_ABOVE_FLOOR_DB, WINDOW_S, gearbox_report
+from avc_bringup.gearbox_report import (
+    ORDER_ABOVE_FLOOR_DB,
+    REQUIRED_OVERALL_DB,
+    WINDOW_S,
+    gearbox_report,
+)
 from avc_bringup.presets import (
     GEARBOX_CUTOFF_HZ,
     GEARBOX_FADE_HZ,
@@ -75,8 +81,12 @@ FULL_HZ = GEARBOX_CUTOFF_HZ - GEARBOX_FADE_HZ
 #: Ramp windows starting before this [s] are the start-up convergence (left out of one mean).
 STARTUP_S = 1.0
 SPECTRA_RPMS = (500.0, 1000.0)
-PLOT_ORDERS = (2, 4, 6, 7, 12)
+PLOT_ORDERS = (2, 4, 6, 8, 11)
 LEVELS_DB = (10.0, 15.0)
+#: Degree of the order envelopes of the tracker (order_powers).
+FIT_DEGREE = 3
+#: Aliases of orders above fs/2 are marked in the spectra where d exceeds this [dB re 1 m/s^2].
+ALIAS_MARK_DB = -45.0
 
 
 def _db_power(num: np.ndarray, den: np.ndarray) -> np.ndarray:
@@ -84,30 +94,75 @@ def _db_power(num: np.ndarray, den: np.ndarray) -> np.ndarray:
         return 10.0 * np.log10(num / den)
 
 
-def order_fit(x_ref: np.ndarray, sig: np.ndarray, orders: tuple[int, ...]
-              ) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares amplitudes of the orders in ``sig`` (n, K), phase-coherent with the mesh.
+def order_powers(x_ref: np.ndarray, sig: np.ndarray, orders: tuple[float, ...],
+                 degree: int = FIT_DEGREE) -> np.ndarray:
+    """Power of each order's component of ``sig`` (n, K) over the window, phase-coherent with
+    the mesh (a Vold-Kalman-like order tracker in one least-squares solve).
 
-    :param x_ref: (n, >= 2) tacho reference whose first pair is order 1 (cos, sin of 2 pi psi
-        times its amplitude): its angle is the mesh phase, exact also while the speed changes.
-    :returns: (len(orders), K) amplitudes [units of sig] and the (K,) noise floor of the fit,
-        2 rms(residual) / sqrt(n) (the rms amplitude a fit returns on noise alone).
+    Every order o is modelled as (a(t) cos + b(t) sin)(o theta), theta the unwrapped mesh phase
+    [rad] read from the order-1 pair of the tacho reference ``x_ref`` (exact also while the speed
+    changes), a and b Legendre polynomials of ``degree`` in time: the order's envelope may vary
+    within the window (a resonance passed in a ramp, the controller's frame-wise updates), up to
+    about (degree + 1) / (2 T) Hz. Integer orders above fs/2 fit their aliases; half-integer
+    orders (no mesh content) measure the noise along the track.
+
+    :returns: (len(orders), K) mean square of each fitted component [units of sig squared].
     """
-    theta = np.arctan2(x_ref[:, 1], x_ref[:, 0])
-    basis = np.empty((len(sig), 2 * len(orders)))
+    n = len(sig)
+    theta = np.unwrap(np.arctan2(x_ref[:, 1], x_ref[:, 0]))
+    t = np.linspace(-1.0, 1.0, n)
+    env = np.stack([np.polynomial.legendre.Legendre.basis(p)(t) for p in range(degree + 1)], 1)
+    m = 2 * (degree + 1)
+    basis = np.empty((n, m * len(orders)))
+    for i, o in enumerate(orders):
+        basis[:, i * m:i * m + degree + 1] = env * np.cos(o * theta)[:, None]
+        basis[:, i * m + degree + 1:(i + 1) * m] = env * np.sin(o * theta)[:, None]
+    gram = basis.T @ basis
+    try:
+        coef = np.linalg.solve(gram, basis.T @ sig)
+    except np.linalg.LinAlgError:  # two tracks coincide over the whole window
+        coef = np.linalg.lstsq(gram, basis.T @ sig, rcond=1e-12)[0]
+    out = np.empty((len(orders), sig.shape[1]))
+    for i in range(len(orders)):
+        c = coef[i * m:(i + 1) * m]
+        out[i] = np.einsum('ik,ij,jk->k', c, gram[i * m:(i + 1) * m, i * m:(i + 1) * m], c) / n
+    return out
+
+
+def fitted_orders(f_max: float, full_hz: float = FULL_HZ) -> tuple[tuple[int, ...], tuple[float,
+                                                                                          ...]]:
+    """(integer orders up to h f_max < fs, i.e. with their first alias; half orders next to
+    every order whose h f_max < ``full_hz`` (the noise floors of the analysed orders))."""
+    ints = tuple(range(1, int((FS - 1.0) // f_max) + 1))
+    n_full = int(full_hz // f_max) + 1
+    halves = tuple(h + 0.5 for h in range(0, n_full + 1))
+    return ints, halves
+
+
+def order_table(x_ref: np.ndarray, e: np.ndarray, d: np.ndarray, f_max: float,
+                orders: tuple[int, ...]) -> dict[str, np.ndarray]:
+    """Amplitude-equivalent sqrt(2 P) of d and e per order, the floor of e (from the half
+    orders h +- 0.5), and the attenuation 10 log10(P_d / max(P_e, floor)) where h f_max <
+    FULL_HZ and the line of d stands >= ORDER_ABOVE_FLOOR_DB above the floor (else NaN)."""
+    ints, halves = fitted_orders(f_max)
+    allo = ints + halves
+    p = order_powers(x_ref, np.concatenate([e, d], axis=1), allo)
+    pe, pd = p[:, :2], p[:, 2:]
+    half = {o: pe[len(ints) + i] for i, o in enumerate(halves)}
+    k = len(orders)
+    out = {name: np.full((k, 2), np.nan) for name in ('a_e', 'a_d', 'floor', 'att')}
     for i, h in enumerate(orders):
-        basis[:, 2 * i] = np.cos(h * theta)
-        basis[:, 2 * i + 1] = np.sin(h * theta)
-    coef, *_ = np.linalg.lstsq(basis, sig, rcond=None)
-    amp = np.hypot(coef[0::2], coef[1::2])
-    resid = sig - basis @ coef
-    floor = 2.0 * np.std(resid, axis=0) / np.sqrt(len(sig))
-    return amp, floor
-
-
-def _fit_orders(f_max: float) -> tuple[int, ...]:
-    """Every order below Nyquist at the window's highest mesh frequency."""
-    return tuple(range(1, int((FS / 2 - 1.0) // f_max) + 1))
+        if h > len(ints):
+            continue
+        out['a_e'][i], out['a_d'][i] = np.sqrt(2 * pe[h - 1]), np.sqrt(2 * pd[h - 1])
+        if h * f_max < FULL_HZ:
+            fl = 0.5 * (half[h - 0.5] + half[h + 0.5])
+            out['floor'][i] = np.sqrt(2 * fl)
+            att = 10.0 * np.log10(pd[h - 1] / np.maximum(pe[h - 1], fl))
+            ok = pd[h - 1] >= fl * 10 ** (ORDER_ABOVE_FLOOR_DB / 10)
+            out['att'][i] = np.where(ok, att, np.nan)
+    out['p_e_orders'], out['p_d_orders'] = pe[:len(ints)], pd[:len(ints)]
+    return out
 
 
 def constant_speed(rpm: float, seed: int, keep: bool) -> dict[str, Any]:
@@ -126,18 +181,20 @@ def constant_speed(rpm: float, seed: int, keep: bool) -> dict[str, Any]:
         f_m = TEETH * rpm / 60.0
         sl = spectra.steady_segment(len(res.e), FS, f_m, WINDOW_S)
         out['e'], out['d'] = res.e[sl].copy(), res.d[sl].copy()
-        # the phase-coherent fit (used on the ramp) against the Hann line amplitudes of the
-        # report, on the same window: A_d of the fully controlled orders
-        orders = [o['order'] for o in seg['orders'] if o['weight'] >= 1.0]
-        amp_d, _ = order_fit(res.x[sl], res.d[sl], _fit_orders(f_m))
+        # the order tracker of the ramp against the Hann line amplitudes of the report, on
+        # the same window: A_d of the fully controlled orders
+        full = [o['order'] for o in seg['orders'] if o['weight'] >= 1.0]
+        tab = order_table(res.x[sl], res.e[sl], res.d[sl], f_m, tuple(full))
         hann_d = np.array([o['d_amplitude'] for o in seg['orders'] if o['weight'] >= 1.0])
-        diff = 20.0 * np.log10(amp_d[:len(orders)] / hann_d)
-        out['fit_vs_hann_d_db_max_abs'] = float(np.max(np.abs(diff)))
+        out['fit_vs_hann_d_db_max_abs'] = float(np.max(np.abs(
+            20.0 * np.log10(tab['a_d'] / hann_d))))
     return out
 
 
 def ramp_run(leg_s: float, seed: int = 0) -> dict[str, Any]:
     """The run-up and run-down (module docstring, 2.), analysed in RAMP_WINDOW_S windows."""
+    from scipy.signal import lfilter
+
     cfg = gearbox_run_config(seed=seed, duration_s=2 * leg_s,
                              speed_ramps=((0.0, leg_s, RAMP_HI), (leg_s, 2 * leg_s, RAMP_LO)),
                              plant_options={'rpm': RAMP_LO})
@@ -149,40 +206,49 @@ def ramp_run(leg_s: float, seed: int = 0) -> dict[str, Any]:
     n = len(res.e)
     rpm = rpm_track(cfg, n)
     f_m = np.asarray(mesh_frequency_track(cfg, n))
+    # the probe's own share of e: v through the linearised secondary path (K, J, L)
+    e_probe = np.zeros_like(res.e)
+    if res.s_true is not None:
+        for k in range(res.e.shape[1]):
+            for j in range(res.v.shape[1]):
+                e_probe[:, k] += lfilter(res.s_true[k, j], 1.0, res.v[:, j])
     w = round(RAMP_WINDOW_S * FS)
     rows = []
     for a in range(0, n - w + 1, w):
         sl = slice(a, a + w)
         e, d = res.e[sl], res.d[sl]
-        overall = _db_power(np.mean(d ** 2, axis=0), np.mean(e ** 2, axis=0))
-        f_hi = float(np.max(f_m[sl]))
-        fit = _fit_orders(f_hi)
-        amp_e, floor_e = order_fit(res.x[sl], e, fit)
-        amp_d, _ = order_fit(res.x[sl], d, fit)
-        att = np.full((len(RAMP_ORDERS), 2), np.nan)
-        a_e = np.full((len(RAMP_ORDERS), 2), np.nan)
-        a_d = np.full((len(RAMP_ORDERS), 2), np.nan)
-        for i, h in enumerate(RAMP_ORDERS):
-            if h > len(fit):
-                continue
-            a_e[i], a_d[i] = amp_e[h - 1], amp_d[h - 1]
-            if h * f_hi < FULL_HZ:
-                att[i] = 20.0 * np.log10(amp_d[h - 1] / np.maximum(amp_e[h - 1], floor_e))
+        p_e, p_d = np.mean(e ** 2, axis=0), np.mean(d ** 2, axis=0)
+        f_lo, f_hi = float(np.min(f_m[sl])), float(np.max(f_m[sl]))
+        tab = order_table(res.x[sl], e, d, f_hi, RAMP_ORDERS)
+        # where the power of e is: the order groups (integer orders up to fs, aliases
+        # included), the probe's share, the rest
+        hs = np.arange(1, len(tab['p_e_orders']) + 1)
+        full = hs * f_hi < FULL_HZ
+        ref = hs * f_lo < GEARBOX_CUTOFF_HZ
+        pe_o = tab['p_e_orders']
+        top = int(np.argmax(pe_o[:, 0] + pe_o[:, 1]))
         rows.append({
             't0_s': a / FS, 't1_s': (a + w) / FS, 'rpm_mean': float(np.mean(rpm[sl])),
             'rpm_min': float(np.min(rpm[sl])), 'rpm_max': float(np.max(rpm[sl])),
-            'f_m_span_hz': float(np.ptp(f_m[sl])),
-            'overall_db': overall.tolist(),
-            'p_e_over_p_d': (np.mean(e ** 2, axis=0) / np.mean(d ** 2, axis=0)).tolist(),
-            'p_d': np.mean(d ** 2, axis=0).tolist(), 'p_e': np.mean(e ** 2, axis=0).tolist(),
-            'order_att_db': att.tolist(), 'order_d_amp': a_d.tolist(),
-            'order_e_amp': a_e.tolist(), 'e_fit_floor': floor_e.tolist(),
+            'f_m_span_hz': f_hi - f_lo,
+            'overall_db': _db_power(p_d, p_e).tolist(),
+            'p_e_over_p_d': (p_e / p_d).tolist(), 'p_d': p_d.tolist(), 'p_e': p_e.tolist(),
+            'order_att_db': tab['att'].tolist(), 'order_d_amp': tab['a_d'].tolist(),
+            'order_e_amp': tab['a_e'].tolist(), 'order_e_floor': tab['floor'].tolist(),
+            'p_e_share': {
+                'full_weight_orders': (pe_o[full].sum(axis=0) / p_e).tolist(),
+                'fade_band_orders': (pe_o[ref & ~full].sum(axis=0) / p_e).tolist(),
+                'uncontrolled_orders_and_aliases': (pe_o[~ref].sum(axis=0) / p_e).tolist(),
+                'probe_response': (np.mean(e_probe[sl] ** 2, axis=0) / p_e).tolist()},
+            'top_e_order': {'order': int(hs[top]),
+                            'share': ((pe_o[top]).sum() / p_e.sum()).item()},
             'max_u_n': float(np.max(np.abs(res.u[sl]))),
             'probe_rms_n': float(np.sqrt(np.mean(res.v[sl] ** 2))),
         })
     return {'leg_s': leg_s, 'seed': seed, 'wall_s': wall, 'diverged': res.diverged,
             'simulated_s': cfg.duration_s + cfg.preid_s, 'windows': rows,
             'max_u_n': float(np.max(np.abs(res.u))), 'config': cfg.to_dict(),
+            'fit_degree': FIT_DEGREE,
             'rpm_trace': rpm[::100].tolist(), 't_trace': (np.arange(0, n, 100) / FS).tolist()}
 
 
@@ -274,6 +340,13 @@ def print_speed_table(rows: list[dict[str, Any]], n_seeds: int) -> None:
               f'{wst[1]:6.1f} | {lim[0]:8.1f} {lim[1]:5.1f} | {dl[0]:+7.1f} {dl[1]:+5.1f} | '
               f'{c_med:>8} {c_max:>5} | {r["max_u_n"]:6.1f} | '
               f'{-np.median(drop):+4.0f} dB | {wo_s}' + flag)
+    for r in rows:
+        conv = r.get('converged_after_s') or []
+        lim = r.get('limit_db')
+        if None in conv and lim and min(lim) < REQUIRED_OVERALL_DB + 1.0:
+            print(f'note: {r["rpm"]:g} rpm "never" converged: the criterion is >= '
+                  f'{REQUIRED_OVERALL_DB:g} dB at both sensors, and the limit there is only '
+                  f'{lim[0]:.1f} / {lim[1]:.1f} dB')
     print('limit: harmonic_limit at the speed (every order below the cut-off cancelled by LS '
           'forces, harmonic-balance fixed point, on the simulated plant); -lim: median result '
           'minus limit [dB] (0 = at the limit); conv: converged-after [s] from the start of '
@@ -283,6 +356,25 @@ def print_speed_table(rows: list[dict[str, Any]], n_seeds: int) -> None:
           f'worst order: least attenuated weight-1 line (h f_m < {FULL_HZ:g} Hz) standing >= '
           f'{ORDER_ABOVE_FLOOR_DB:g} dB above the floor of e, over seeds and sensors '
           '(floor-limited figure)')
+
+
+def _intervals(ws: list[dict[str, Any]], bad: np.ndarray) -> list[dict[str, Any]]:
+    """Contiguous runs of flagged windows: times, rpm range, the lowest overall dB."""
+    out: list[dict[str, Any]] = []
+    for i in np.nonzero(bad)[0]:
+        w = ws[i]
+        if out and out[-1]['last'] == i - 1:
+            cur = out[-1]
+            cur.update(last=int(i), t1_s=w['t1_s'], rpm_min=min(cur['rpm_min'], w['rpm_min']),
+                       rpm_max=max(cur['rpm_max'], w['rpm_max']),
+                       lowest_db=min(cur['lowest_db'], min(w['overall_db'])))
+        else:
+            out.append({'last': int(i), 't0_s': w['t0_s'], 't1_s': w['t1_s'],
+                        'rpm_min': w['rpm_min'], 'rpm_max': w['rpm_max'],
+                        'lowest_db': min(w['overall_db'])})
+    for cur in out:
+        del cur['last']
+    return out
 
 
 def ramp_summary(ramp: dict[str, Any]) -> dict[str, Any]:
@@ -302,83 +394,129 @@ def ramp_summary(ramp: dict[str, Any]) -> dict[str, Any]:
             'min_at_s': [float(t0[sel][int(np.argmin(att[sel][:, k]))]) for k in range(2)],
         }
     reached = np.nonzero(np.all(att >= LEVELS_DB[0], axis=1))[0]
-    first = int(reached[0]) if len(reached) else len(ws)
-    below: dict[str, list[dict[str, Any]]] = {}
-    for lev in LEVELS_DB:
-        below[f'{lev:g}'] = [
-            {'t0_s': w['t0_s'], 't1_s': w['t1_s'], 'rpm_mean': w['rpm_mean'],
-             'overall_db': w['overall_db']}
-            for i, w in enumerate(ws) if i >= first and min(w['overall_db']) < lev]
-    out['first_window_at_10db_s'] = float(ws[first]['t1_s']) if first < len(ws) else None
-    out['windows_below_db_after_first_10db'] = below
-    # per order: over the windows where it is fully controlled, after the start-up
+    out['first_window_at_10db_end_s'] = float(ws[reached[0]]['t1_s']) if len(reached) else None
+    later = t0 >= STARTUP_S
+    out['below_db_from_startup'] = {
+        f'{lev:g}': {'intervals': _intervals(ws, later & (att.min(axis=1) < lev)),
+                     'seconds': float(np.sum(later & (att.min(axis=1) < lev)) * RAMP_WINDOW_S),
+                     'of_seconds': float(np.sum(later) * RAMP_WINDOW_S)}
+        for lev in LEVELS_DB}
+    # where the power of e is, over the windows below 10 dB and the others (from the start-up)
+    low = later & (att.min(axis=1) < LEVELS_DB[0])
+    shares = {}
+    for name, sel in (('below_10db', low), ('at_or_above_10db', later & ~low)):
+        if sel.any():
+            shares[name] = {key: float(np.mean([np.mean(ws[i]['p_e_share'][key])
+                                                for i in np.nonzero(sel)[0]]))
+                            for key in ws[0]['p_e_share']}
+    out['p_e_share_mean'] = shares
+    # per order: the windows from the start-up on where it is fully controlled and measurable
     orders = []
     oatt = np.array([w['order_att_db'] for w in ws])  # (W, H, 2)
+    ofl = np.array([w['order_e_floor'] for w in ws])
+    rpm_w = np.array([w['rpm_mean'] for w in ws])
     for i, h in enumerate(RAMP_ORDERS):
-        vals = oatt[t0 >= STARTUP_S, i]
-        ok = ~np.isnan(vals[:, 0])
-        if not ok.any():
-            orders.append({'order': h, 'windows': 0})
-            continue
-        v = vals[ok]
-        rpm_w = np.array([w['rpm_mean'] for w in ws])[t0 >= STARTUP_S][ok]
-        orders.append({'order': h, 'windows': int(ok.sum()),
-                       'rpm_range': [float(rpm_w.min()), float(rpm_w.max())],
-                       'median_db': np.median(v, axis=0).tolist(),
-                       'min_db': v.min(axis=0).tolist(),
-                       'min_at_rpm': [float(rpm_w[int(np.argmin(v[:, k]))]) for k in range(2)]})
+        full = later & ~np.isnan(ofl[:, i, 0])
+        row: dict[str, Any] = {'order': h, 'windows_full_weight': int(full.sum())}
+        if full.any():
+            v = oatt[full, i]
+            ok = ~np.isnan(v)
+            row['rpm_range'] = [float(rpm_w[full].min()), float(rpm_w[full].max())]
+            row['windows_measurable'] = ok.sum(axis=0).tolist()
+            row['median_db'] = [float(np.median(v[ok[:, k], k])) if ok[:, k].any() else None
+                                for k in range(2)]
+            row['min_db'] = [float(np.min(v[ok[:, k], k])) if ok[:, k].any() else None
+                             for k in range(2)]
+            row['min_at_rpm'] = [float(rpm_w[full][ok[:, k]][int(np.argmin(v[ok[:, k], k]))])
+                                 if ok[:, k].any() else None for k in range(2)]
+        orders.append(row)
     out['orders'] = orders
     return out
 
 
 def print_ramp(ramp: dict[str, Any], summ: dict[str, Any]) -> None:
     leg = ramp['leg_s']
+    ws = ramp['windows']
     print(f'\n2. Run-up {RAMP_LO:g} -> {RAMP_HI:g} rpm in {leg:g} s, then back to {RAMP_LO:g} '
           f'rpm in {leg:g} s (seed {ramp["seed"]}), {RAMP_WINDOW_S:g} s windows; '
           f'wall {ramp["wall_s"]:.1f} s for {ramp["simulated_s"]:g} s simulated (plant + twin)'
           + ('  DIVERGED' if ramp['diverged'] else ''))
-    print('   overall [dB] (positive = reduced); orders: attenuation [dB], the lower of s3/s4, '
-          f'where h f_m < {FULL_HZ:g} Hz over the whole window (else "."); phase-coherent fit')
-    hdr = ''.join(f'{h:>4}' for h in RAMP_ORDERS)
-    print(f'{"t [s]":>11} {"rpm":>11} {"df_m":>5} {"s3":>5} {"s4":>5} {"|u|":>5} |{hdr}')
-    for w in ramp['windows']:
-        o = np.array(w['order_att_db'])
-        cells = ''.join('   .' if np.isnan(o[i, 0]) else f'{min(o[i]):4.0f}'
-                        for i in range(len(RAMP_ORDERS)))
-        print(f'{w["t0_s"]:5.1f}-{w["t1_s"]:4.1f}  {w["rpm_min"]:5.0f}-{w["rpm_max"]:4.0f} '
-              f'{w["f_m_span_hz"]:5.1f} {w["overall_db"][0]:5.1f} {w["overall_db"][1]:5.1f} '
-              f'{w["max_u_n"]:5.0f} |{cells}')
-    print('   df_m: span of f_m in the window [Hz]; |u|: max drive [N] in the window')
+    print('2a. overall attenuation [dB] (positive = reduced) and where the power of e is [% of '
+          'P_e, mean of s3/s4]')
+    print(f'{"t [s]":>11} {"rpm":>10} {"s3":>6} {"s4":>6} {"max|u|":>7} {"v rms":>7} | '
+          f'{"w=1":>4} {"fade":>4} {"unc":>4} {"probe":>5} | top e line')
+    for w in ws:
+        sh = {k: 100 * np.mean(v) for k, v in w['p_e_share'].items()}
+        top = w['top_e_order']
+        print(f'{w["t0_s"]:5.1f}-{w["t1_s"]:4.1f}  {w["rpm_min"]:4.0f}-{w["rpm_max"]:4.0f} '
+              f'{w["overall_db"][0]:6.1f} {w["overall_db"][1]:6.1f} {w["max_u_n"]:5.0f} N '
+              f'{w["probe_rms_n"]:5.2f} N | {sh["full_weight_orders"]:4.0f} '
+              f'{sh["fade_band_orders"]:4.0f} {sh["uncontrolled_orders_and_aliases"]:4.0f} '
+              f'{sh["probe_response"]:5.0f} | h={top["order"]} {100 * top["share"]:3.0f} %')
+    print(f'   w=1: orders with h f_m < {FULL_HZ:g} Hz; fade: in the reference with weight < 1; '
+          f'unc: orders not in the reference (h f_m >= {GEARBOX_CUTOFF_HZ:g} Hz, up to fs: '
+          'their aliases included); probe: the probe v through the linearised S (it overlaps '
+          'the order groups only marginally); top e line: the order with the largest share of '
+          'P_e (s3 + s4)')
     for name, label in (('all', 'all windows'),
-                        ('after_startup', f'windows from {STARTUP_S:g} s on (start-up left '
+                        ('after_startup', f'the windows from {STARTUP_S:g} s on (start-up left '
                                           'out)')):
         s = summ[name]
-        print(f'   mean over {label} ({s["windows"]}): mean of the window dB values '
-              f's3 {s["mean_of_db"][0]:.1f} / s4 {s["mean_of_db"][1]:.1f} dB; dB of the mean '
-              f'power ratio P_e/P_d s3 {s["db_of_mean_power_ratio"][0]:.1f} / s4 '
-              f'{s["db_of_mean_power_ratio"][1]:.1f} dB; dB of the energy ratio sum P_d / sum '
-              f'P_e s3 {s["db_of_energy_ratio"][0]:.1f} / s4 {s["db_of_energy_ratio"][1]:.1f} '
-              f'dB; lowest window s3 {s["min_db"][0]:.1f} dB at {s["min_at_s"][0]:.1f} s, s4 '
-              f'{s["min_db"][1]:.1f} dB at {s["min_at_s"][1]:.1f} s')
-    print(f'   first window with >= 10 dB at both sensors ends at '
-          f'{summ["first_window_at_10db_s"]} s')
-    for lev, rows in summ['windows_below_db_after_first_10db'].items():
-        if not rows:
-            print(f'   after it, no window below {lev} dB')
-        else:
-            print(f'   after it, windows below {lev} dB: ' + '; '.join(
-                f'{r["t0_s"]:.1f}-{r["t1_s"]:.1f} s ({r["rpm_mean"]:.0f} rpm, '
-                f'{r["overall_db"][0]:.1f}/{r["overall_db"][1]:.1f} dB)' for r in rows))
-    print(f'   per order, windows from {STARTUP_S:g} s on where fully controlled: median / '
-          'lowest attenuation [dB] s3, s4 (at rpm)')
+        print(f'   mean over {label} ({s["windows"]}):\n'
+              f'     mean of the window dB values    s3 {s["mean_of_db"][0]:5.1f}  s4 '
+              f'{s["mean_of_db"][1]:5.1f} dB\n'
+              f'     dB of the mean of P_e/P_d        s3 {s["db_of_mean_power_ratio"][0]:5.1f}  '
+              f's4 {s["db_of_mean_power_ratio"][1]:5.1f} dB\n'
+              f'     (dB of sum P_d / sum P_e          s3 {s["db_of_energy_ratio"][0]:5.1f}  s4 '
+              f'{s["db_of_energy_ratio"][1]:5.1f} dB)\n'
+              f'     lowest window                    s3 {s["min_db"][0]:5.1f} dB at '
+              f'{s["min_at_s"][0]:.1f} s, s4 {s["min_db"][1]:.1f} dB at {s["min_at_s"][1]:.1f} s')
+    print(f'   first window with >= {LEVELS_DB[0]:g} dB at both sensors ends at '
+          f'{summ["first_window_at_10db_end_s"]} s')
+    for lev, b in summ['below_db_from_startup'].items():
+        iv = b['intervals']
+        print(f'   from {STARTUP_S:g} s on, below {lev} dB at either sensor: {b["seconds"]:g} of '
+              f'{b["of_seconds"]:g} s' + (':' if iv else ''))
+        for r in iv:
+            print(f'     {r["t0_s"]:4.1f}-{r["t1_s"]:4.1f} s  {r["rpm_min"]:4.0f}-'
+                  f'{r["rpm_max"]:4.0f} rpm  lowest {r["lowest_db"]:5.1f} dB')
+    for name, sh in summ['p_e_share_mean'].items():
+        print(f'   P_e shares, mean over the windows {name.replace("_", " ")} (from '
+              f'{STARTUP_S:g} s): ' + ', '.join(f'{k.replace("_", " ")} {100 * v:.0f} %'
+                                              for k, v in sh.items()))
+    print('2b. order attenuation [dB], the lower of s3/s4 (phase-coherent order tracker, '
+          f'envelope degree {ramp["fit_degree"]}, down to the floor of e from the half orders); '
+          f'".": not fully controlled (h f_m >= {FULL_HZ:g} Hz in the window); "~": the line of '
+          f'd is < {ORDER_ABOVE_FLOOR_DB:g} dB above the floor of e (not measurable)')
+    print(f'{"t [s]":>11} {"rpm":>10} |' + ''.join(f'{h:>4}' for h in RAMP_ORDERS))
+    for w in ws:
+        o, fl = np.array(w['order_att_db']), np.array(w['order_e_floor'])
+        cells = ''
+        for i in range(len(RAMP_ORDERS)):
+            if np.isnan(fl[i, 0]):
+                cells += '   .'
+            elif np.all(np.isnan(o[i])):
+                cells += '   ~'
+            else:
+                cells += f'{np.nanmin(o[i]):4.0f}'
+        print(f'{w["t0_s"]:5.1f}-{w["t1_s"]:4.1f}  {w["rpm_min"]:4.0f}-{w["rpm_max"]:4.0f} |'
+              + cells)
+    print(f'   per order, the windows from {STARTUP_S:g} s on where fully controlled and '
+          'measurable: median / lowest [dB] (rpm of the lowest)')
     for o in summ['orders']:
-        if not o['windows']:
+        if not o['windows_full_weight']:
             print(f'   h={o["order"]:2d}: never fully controlled')
             continue
-        print(f'   h={o["order"]:2d} ({o["windows"]:2d} windows, {o["rpm_range"][0]:4.0f}-'
-              f'{o["rpm_range"][1]:4.0f} rpm): s3 {o["median_db"][0]:5.1f} / '
-              f'{o["min_db"][0]:5.1f} ({o["min_at_rpm"][0]:4.0f}), s4 {o["median_db"][1]:5.1f} / '
-              f'{o["min_db"][1]:5.1f} ({o["min_at_rpm"][1]:4.0f})')
+        cells = []
+        for k in range(2):
+            if o['median_db'][k] is None:
+                cells.append(f's{3 + k}  not measurable')
+            else:
+                cells.append(f's{3 + k} {o["median_db"][k]:5.1f} / {o["min_db"][k]:5.1f} '
+                             f'({o["min_at_rpm"][k]:4.0f})')
+        print(f'   h={o["order"]:2d} ({o["windows_full_weight"]:2d} windows, '
+              f'{o["rpm_range"][0]:4.0f}-{o["rpm_range"][1]:4.0f} rpm; measurable '
+              f'{o["windows_measurable"][0]}/{o["windows_measurable"][1]}): ' + ', '.join(cells))
 
 
 # --------------------------------------------------------------------------- figures
@@ -399,78 +537,142 @@ def _db_amp(a: np.ndarray) -> np.ndarray:
         return 20.0 * np.log10(np.maximum(a, 1e-12))
 
 
+def _order_labels(ax: Any, freqs: list[float], labels: list[str], colors: list[str]) -> None:
+    """Order numbers just above the axes at their frequencies (small text)."""
+    import matplotlib.transforms as mtransforms
+
+    tr = mtransforms.blended_transform_factory(ax.transData, ax.transAxes)
+    for f, lab, c in zip(freqs, labels, colors, strict=True):
+        ax.text(f, 1.005, lab, transform=tr, ha='center', va='bottom', fontsize=8, color=c)
+
+
+def _aliases(f_m: float, n_max: int) -> list[tuple[int, float]]:
+    """(order, alias frequency) of the orders above fs/2, folded into 0 .. fs/2."""
+    out = []
+    for h in range(1, n_max + 1):
+        f = h * f_m
+        if f > FS / 2:
+            out.append((h, abs(((f + FS / 2) % FS) - FS / 2)))
+    return out
+
+
 def fig_spectra(keep: dict[float, dict[str, Any]]) -> str:
     plt = _plt()
-    fig, axes = plt.subplots(len(keep), 2, figsize=(14, 4.2 * len(keep)), squeeze=False,
+    fig, axes = plt.subplots(len(keep), 2, figsize=(15, 4.6 * len(keep) + 0.8), squeeze=False,
                              sharex=True)
+    handles: dict[str, Any] = {}
     for row, (rpm, r) in enumerate(sorted(keep.items())):
         seg = r['segment']
         f_m = TEETH * rpm / 60.0
+        cutoff = r['cutoff_hz']
         f, sd = spectra.amplitude_spectrum(r['d'], FS)
         _, se = spectra.amplitude_spectrum(r['e'], FS)
+        n_ny = int((FS / 2) // f_m)
+        alias = _aliases(f_m, 3 * int(FS // f_m))
+        a_alias = spectra.line_amplitude(r['d'], [fa for _, fa in alias], FS)
         for k in range(2):
             ax = axes[row, k]
-            ax.fill_between(f, -140, _db_amp(sd[:, k]), color='0.72', lw=0,
-                            label='uncontrolled d')
-            ax.plot(f, _db_amp(se[:, k]), color='C3', lw=0.7, label='controlled e')
-            ax.axvspan(FULL_HZ, r['cutoff_hz'], color='C0', alpha=0.08, lw=0,
-                       label=f'fade band {FULL_HZ / 1e3:g}-{r["cutoff_hz"] / 1e3:g} kHz')
-            ax.axvline(r['cutoff_hz'], color='C0', lw=1.2, ls='--',
-                       label=f'cut-off {r["cutoff_hz"] / 1e3:g} kHz')
-            for o in seg['orders']:
-                ax.axvline(o['f_hz'], color='k', lw=0.4, alpha=0.5, zorder=0)
-                ax.text(o['f_hz'], 17, str(o['order']), ha='center', va='bottom', fontsize=8)
+            ax.axvspan(FULL_HZ, cutoff, color='C0', alpha=0.10, lw=0, zorder=0)
+            for h in range(1, n_ny + 1):
+                ax.axvline(h * f_m, color='C0' if h * f_m < cutoff else '0.5', lw=0.6,
+                           ls=':', zorder=0)
+            dd = _db_amp(sd[:, k])
+            handles['d'] = ax.fill_between(f, -140, dd, color='0.80', lw=0, zorder=1,
+                                           label='uncontrolled d (twin, u = 0)')
+            ax.plot(f, dd, color='0.45', lw=0.5, zorder=2)
+            handles['e'], = ax.plot(f, _db_amp(se[:, k]), color='C3', lw=0.6, zorder=3,
+                                    label='controlled e')
+            handles['cut'] = ax.axvline(cutoff, color='C0', lw=1.3, ls='--', zorder=4,
+                                        label=f'cut-off {cutoff / 1e3:g} kHz (orders below it '
+                                        'in the reference)')
+            handles['fade'] = ax.axvspan(0, 0, color='C0', alpha=0.10, lw=0,
+                                         label=f'fade band {FULL_HZ / 1e3:g}-'
+                                         f'{cutoff / 1e3:g} kHz (weight < 1)')
+            strong = [(h, fa, a) for (h, fa), a in zip(alias, a_alias[:, k], strict=True)
+                      if a > 10 ** (ALIAS_MARK_DB / 20) and fa > 50]
+            if strong:
+                handles['alias'], = ax.plot(
+                    [fa for _, fa, _ in strong], [_db_amp(a) + 5 for *_, a in strong], 'v',
+                    color='k', ms=5, mfc='none', ls='none', zorder=5,
+                    label=f'alias of an order above fs/2 (in d > {ALIAS_MARK_DB:g} dB)')
+            hs = list(range(1, n_ny + 1))
+            _order_labels(ax, [h * f_m for h in hs], [str(h) for h in hs],
+                          ['k' if h * f_m < cutoff else '0.5' for h in hs])
             att, lim = seg['overall_attenuation_db'][k], seg['limit_db'][k]
-            ax.set_title(f'{rpm:g} rpm (f_m {f_m:.1f} Hz), s{3 + k}: overall {att:.1f} dB '
-                         f'(limit {lim:.1f} dB)', pad=16)
+            ax.set_title(f'{rpm:g} rpm (f_m {f_m:.1f} Hz), sensor s{3 + k}: overall {att:.1f} dB '
+                         f'(limit {lim:.1f} dB)', pad=14)
             ax.set_xlim(0, 5000)
-            ax.set_ylim(-120, 15)
+            ax.set_ylim(-110, 15)
             ax.set_ylabel('amplitude [dB re 1 m/s²]')
-            ax.grid(alpha=0.3, lw=0.5)
-        axes[row, 0].legend(loc='lower left', fontsize=9, ncol=2, framealpha=0.9)
+            ax.grid(alpha=0.25, lw=0.5)
     for ax in axes[-1]:
         ax.set_xlabel('frequency [Hz]')
-    n = len(keep[next(iter(keep))]['d'])
-    fig.suptitle(f'Error acceleration spectra, every mesh order below the cut-off controlled: '
-                 f'last {n / FS:.2f} s of {CONTROL_S:g} s of control, Hann, seed 0 '
-                 '(numbers: mesh orders in the reference)', fontsize=12)
-    fig.tight_layout()
+    fig.legend(handles=list(handles.values()), loc='lower center', ncol=3, fontsize=10,
+               frameon=False)
+    fig.suptitle(f'Acceleration spectra at the error sensors s3/s4, uncontrolled d vs '
+                 f'controlled e: last {WINDOW_S:g} s (whole mesh periods) of {CONTROL_S:g} s of '
+                 'control, seed 0\nHann window, single-sided amplitude; numbers above the '
+                 'panels: mesh orders (grey: above the cut-off, not in the reference)',
+                 fontsize=12)
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
     return _save(fig, 'gearbox-orders-spectra.png')
 
 
 def fig_bars(keep: dict[float, dict[str, Any]]) -> str:
     plt = _plt()
-    fig, axes = plt.subplots(len(keep), 2, figsize=(14, 4.2 * len(keep)), squeeze=False)
-    bottom = -110.0
+    fig, axes = plt.subplots(len(keep), 2, figsize=(15, 4.4 * len(keep) + 0.8), squeeze=False)
+    handles: dict[str, Any] = {}
+    tabs = {}
+    for rpm, r in keep.items():
+        f_m = TEETH * rpm / 60.0
+        hs = list(range(1, int((FS / 2) // f_m) + 1))
+        tabs[rpm] = (hs, spectra.harmonic_table(r['e'], r['d'], FS, f_m, hs,
+                                                window_s=len(r['e']) / FS))
+    lowest = min(row.e_amplitude for _, tab in tabs.values() for rows in tab for row in rows)
+    bottom = min(-110.0, 10.0 * np.floor((_db_amp(np.array(lowest)) - 5.0) / 10.0))
     for row, (rpm, r) in enumerate(sorted(keep.items())):
         seg = r['segment']
-        orders = [o for o in seg['orders']]
-        h = np.array([o['order'] for o in orders])
+        f_m = TEETH * rpm / 60.0
+        cutoff = r['cutoff_hz']
+        weight = {o['order']: o['weight'] for o in seg['orders']}
+        hs, tab = tabs[rpm]
+        h = np.array(hs)
+        ticks = [f'{x}' if weight.get(x, 0.0) >= 1.0 else
+                 (f'{x}\n{weight[x]:.2f}' if x in weight else f'{x}\nn/c') for x in hs]
         for k in range(2):
             ax = axes[row, k]
-            a_d = _db_amp(np.array([o['d_amplitude'][k] for o in orders]))
-            a_e = _db_amp(np.array([o['e_amplitude'][k] for o in orders]))
-            fl = _db_amp(np.array([o['e_floor'][k] for o in orders]))
-            ax.bar(h - 0.2, a_d - bottom, 0.4, bottom=bottom, color='0.6', label='uncontrolled d')
-            ax.bar(h + 0.2, a_e - bottom, 0.4, bottom=bottom, color='C3', label='controlled e')
-            ax.plot(h, fl, '_', color='k', ms=14, mew=1.5, label='noise floor of e')
-            for o, x in zip(orders, h, strict=True):
-                if o['weight'] < 1.0:
-                    ax.text(x, bottom + 3, f'w {o["weight"]:.2f}', ha='center', fontsize=8,
-                            rotation=90, va='bottom', color='w')
+            a_d = _db_amp(np.array([tab[i][k].d_amplitude for i in range(len(hs))]))
+            a_e = _db_amp(np.array([tab[i][k].e_amplitude for i in range(len(hs))]))
+            fl = _db_amp(np.array([tab[i][k].e_floor for i in range(len(hs))]))
+            nc = [x for x in hs if x not in weight]
+            fade = [x for x in hs if 0.0 < weight.get(x, 0.0) < 1.0]
+            if fade:
+                handles['fade'] = ax.axvspan(min(fade) - 0.5, max(fade) + 0.5, color='C0',
+                                             alpha=0.10, lw=0,
+                                             label='fade band (weight < 1, under the number)')
+            if nc:
+                handles['nc'] = ax.axvspan(min(nc) - 0.5, max(nc) + 0.5, color='0.5', alpha=0.15,
+                                           lw=0, label='n/c: not in the reference (above the '
+                                           f'{cutoff / 1e3:g} kHz cut-off)')
+            handles['d'] = ax.bar(h - 0.2, a_d - bottom, 0.4, bottom=bottom, color='0.55',
+                                  label='uncontrolled d')
+            handles['e'] = ax.bar(h + 0.2, a_e - bottom, 0.4, bottom=bottom, color='C3',
+                                  label='controlled e')
+            handles['fl'], = ax.plot(h + 0.2, fl, '_', color='k', ms=11, mew=1.6, ls='none',
+                                     label='noise floor of e (median of the nearby bins)')
             ax.set_xticks(h)
-            ax.set_xlim(h[0] - 0.7, h[-1] + 0.7)
-            ax.set_ylim(bottom, 15)
+            ax.set_xticklabels(ticks, fontsize=9 if len(hs) > 15 else 10)
+            ax.set_xlim(h[0] - 0.6, h[-1] + 0.6)
+            ax.set_ylim(bottom, 12)
             ax.set(xlabel='mesh order h (line at h f_m)', ylabel='line amplitude [dB re 1 m/s²]')
             att = seg['overall_attenuation_db'][k]
-            ax.set_title(f'{rpm:g} rpm (f_m {TEETH * rpm / 60:.1f} Hz), s{3 + k}: overall '
-                         f'{att:.1f} dB')
+            ax.set_title(f'{rpm:g} rpm (f_m {f_m:.1f} Hz), sensor s{3 + k}: overall {att:.1f} dB')
             ax.grid(axis='y', alpha=0.3, lw=0.5)
-        axes[row, 0].legend(loc='lower left', fontsize=9, ncol=3, framealpha=0.9)
-    fig.suptitle(f'Mesh-order line amplitudes (Hann, last {WINDOW_S:g} s of {CONTROL_S:g} s of '
-                 'control, seed 0); w: reference weight in the fade band below the cut-off',
-                 fontsize=12)
-    fig.tight_layout()
+    fig.legend(handles=list(handles.values()), loc='lower center', ncol=3, fontsize=10,
+               frameon=False)
+    fig.suptitle(f'Mesh-order line amplitudes: Hann, last {WINDOW_S:g} s (whole mesh periods) of '
+                 f'{CONTROL_S:g} s of control, seed 0; every order up to fs/2', fontsize=12)
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
     return _save(fig, 'gearbox-orders-bars.png')
 
 
@@ -478,16 +680,17 @@ def fig_ramp(ramp: dict[str, Any], limits: dict[float, list[float]]) -> str:
     plt = _plt()
     ws = ramp['windows']
     leg = ramp['leg_s']
-    tc = np.array([(w['t0_s'] + w['t1_s']) / 2 for w in ws])
+    edges = np.r_[[w['t0_s'] for w in ws], ws[-1]['t1_s']]
+    tc = 0.5 * (edges[:-1] + edges[1:])
     att = np.array([w['overall_db'] for w in ws])
-    fig, axes = plt.subplots(3, 1, figsize=(11, 11),
-                             gridspec_kw={'height_ratios': [1, 1.6, 1.8]})
+    fig, axes = plt.subplots(4, 1, figsize=(13, 15),
+                             gridspec_kw={'height_ratios': [0.8, 1.4, 1.1, 1.7]})
+    fig.subplots_adjust(left=0.08, right=0.76, top=0.935, bottom=0.05, hspace=0.45)
     ax = axes[0]
-    ax.plot(ramp['t_trace'], ramp['rpm_trace'], 'k', lw=1.2)
+    ax.plot(ramp['t_trace'], ramp['rpm_trace'], 'k', lw=1.4)
     ax.set(xlabel='time from the start of control [s]', ylabel='shaft speed [rpm]',
-           xlim=(0, 2 * leg), title=f'Run-up {RAMP_LO:g} -> {RAMP_HI:g} rpm in {leg:g} s and '
-           f'back (f_m {TEETH * RAMP_LO / 60:.0f}-{TEETH * RAMP_HI / 60:.0f} Hz), seed '
-           f'{ramp["seed"]}')
+           xlim=(0, 2 * leg), title=f'Speed: {RAMP_LO:g} -> {RAMP_HI:g} rpm in {leg:g} s and '
+           f'back ({(RAMP_HI - RAMP_LO) / leg:g} rpm/s)')
     ax.grid(alpha=0.3, lw=0.5)
     ax2 = ax.twinx()
     lo, hi = ax.get_ylim()
@@ -495,47 +698,73 @@ def fig_ramp(ramp: dict[str, Any], limits: dict[float, list[float]]) -> str:
     ax2.set_ylabel('f_m [Hz]')
     ax = axes[1]
     for k in range(2):
-        ax.step(np.r_[[w['t0_s'] for w in ws], ws[-1]['t1_s']], np.r_[att[:, k], att[-1, k]],
-                where='post', color=f'C{k}', lw=1.5, label=f's{3 + k}')
+        ax.stairs(att[:, k], edges, baseline=None, color=f'C{k}', lw=1.6,
+                  label=f'sensor s{3 + k}')
     for lev in LEVELS_DB:
-        ax.axhline(lev, color='k', ls='--', lw=0.9 if lev == 10 else 0.7,
-                   alpha=1.0 if lev == 10 else 0.6)
+        ax.axhline(lev, color='k', ls='--', lw=0.9)
         ax.text(2 * leg - 0.1, lev + 0.3, f'{lev:g} dB', ha='right', va='bottom', fontsize=9)
-    if limits:
-        for i, (rpm, lim) in enumerate(sorted(limits.items())):
-            frac = (rpm - RAMP_LO) / (RAMP_HI - RAMP_LO)
-            if not 0.0 <= frac <= 1.0:
-                continue
-            ts = [frac * leg, (2.0 - frac) * leg]
-            for k in range(2):
-                ax.plot(ts, [lim[k]] * 2, 'v^'[k], color=f'C{k}', mfc='none', ms=7, ls='none',
-                        label=(f'limit at constant speed, s{3 + k}' if i == 0 else None))
+    first = True
+    for rpm, lim in sorted(limits.items()):
+        frac = (rpm - RAMP_LO) / (RAMP_HI - RAMP_LO)
+        if not 0.0 <= frac <= 1.0:
+            continue
+        ts = sorted({frac * leg, (2.0 - frac) * leg})
+        for k in range(2):
+            ax.plot(ts, [lim[k]] * len(ts), 'v^'[k], color=f'C{k}', mfc='none', ms=8, ls='none',
+                    clip_on=False, label=(f'limit at constant speed, s{3 + k}' if first
+                                          else None))
+        first = False
     ax.set(xlabel='time from the start of control [s]', ylabel='overall attenuation [dB]',
-           xlim=(0, 2 * leg), title=f'Overall attenuation at the error sensors, '
-           f'{RAMP_WINDOW_S:g} s windows (positive = reduced)')
-    ax.set_ylim(min(0.0, np.nanmin(att) - 1), max(25.0, np.nanmax(att) + 2))
-    ax.legend(loc='lower center', ncol=4, fontsize=9)
+           xlim=(0, 2 * leg), title=f'Overall attenuation of e against d, {RAMP_WINDOW_S:g} s '
+           'windows (positive = reduced)')
+    ax.set_ylim(min(-10.0, np.nanmin(att) - 1), max(25.0, np.nanmax(att) + 2))
+    ax.legend(loc='upper left', bbox_to_anchor=(1.01, 1.0), fontsize=10)
     ax.grid(alpha=0.3, lw=0.5)
     ax = axes[2]
+    keys = (('full_weight_orders', f'orders h f_m < {FULL_HZ / 1e3:g} kHz (weight 1)', 'C3'),
+            ('fade_band_orders', 'orders in the fade band', 'C1'),
+            ('uncontrolled_orders_and_aliases', 'orders not in the reference\n(and their '
+             'aliases)', '0.5'),
+            ('probe_response', 'probe response S v', 'C2'))
+    shares = np.array([[100 * np.mean(w['p_e_share'][key]) for key, _, _ in keys] for w in ws])
+    rest = np.clip(100 - shares.sum(axis=1), 0, None)
+    layers = np.c_[shares, rest]
+    tops = np.cumsum(layers, axis=1)
+    for i, (lab, c) in enumerate(zip([lab for _, lab, _ in keys] + ['rest (noise, ...)'],
+                                     [c for *_, c in keys] + ['0.88'], strict=True)):
+        lo = tops[:, i - 1] if i else np.zeros(len(ws))
+        ax.fill_between(edges, np.r_[lo, lo[-1]], np.r_[tops[:, i], tops[-1, i]], step='post',
+                        color=c, lw=0, label=lab)
+    ax.set(xlabel='time from the start of control [s]', ylabel='share of P_e [%]',
+           xlim=(0, 2 * leg), ylim=(0, 100),
+           title=f'Where the residual power is: P_e by component, mean of s3/s4, '
+           f'{RAMP_WINDOW_S:g} s windows')
+    ax.legend(loc='upper left', bbox_to_anchor=(1.01, 1.0), fontsize=10)
+    ax.grid(alpha=0.3, lw=0.5)
+    ax = axes[3]
     rpm_w = np.array([w['rpm_mean'] for w in ws])
     oatt = np.array([w['order_att_db'] for w in ws])  # (W, H, 2)
-    t0 = np.array([w['t0_s'] for w in ws])
+    t0 = edges[:-1]
     up = (tc <= leg) & (t0 >= STARTUP_S)
     down = tc > leg
     for c, h in enumerate(PLOT_ORDERS):
         i = RAMP_ORDERS.index(h)
-        worst = np.min(oatt[:, i, :], axis=1)
-        ax.plot(rpm_w[up], worst[up], 'o-', color=f'C{c}', ms=4, lw=1.2,
-                label=f'h = {h}, up')
+        with warnings.catch_warnings():
+            warnings.simplefilter('ignore', RuntimeWarning)  # all-NaN windows: not measurable
+            worst = np.nanmin(oatt[:, i, :], axis=1)
+        ax.plot(rpm_w[up], worst[up], 'o-', color=f'C{c}', ms=4, lw=1.2, label=f'h = {h}, up')
         ax.plot(rpm_w[down], worst[down], 's--', color=f'C{c}', ms=4, lw=1.0, mfc='none',
                 label=f'h = {h}, down')
+    ax.axhline(20.0, color='k', ls='--', lw=0.9)
+    ax.text(RAMP_LO - 15, 20.3, '20 dB', ha='left', va='bottom', fontsize=9)
     ax.set(xlabel='shaft speed, window mean [rpm]', ylabel='order attenuation [dB]',
            xlim=(RAMP_LO - 20, RAMP_HI + 20),
-           title=f'Per-order attenuation, lower of s3/s4, while h f_m < {FULL_HZ:g} Hz (weight 1); '
-           f'phase-coherent LS fit per {RAMP_WINDOW_S:g} s window, down to its noise floor')
-    ax.legend(ncol=5, fontsize=9, loc='lower center')
+           title=f'Per-order attenuation (lower of s3/s4), while h f_m < {FULL_HZ:g} Hz; '
+           f'order tracker over {RAMP_WINDOW_S:g} s windows')
+    ax.legend(loc='upper left', bbox_to_anchor=(1.01, 1.0), fontsize=10, ncol=1)
     ax.grid(alpha=0.3, lw=0.5)
-    fig.tight_layout()
+    fig.suptitle(f'Run-up and run-down, every mesh order below {GEARBOX_CUTOFF_HZ / 1e3:g} kHz '
+                 f'in the reference, seed {ramp["seed"]}', fontsize=13)
     return _save(fig, 'gearbox-orders-rampup.png')
 
 
@@ -550,6 +779,20 @@ def _save(fig: Any, name: str) -> str:
 
 
 # --------------------------------------------------------------------------- main
+
+
+def _git_state() -> dict[str, Any] | None:
+    """The commit and the uncommitted files the figures were measured on (None without git)."""
+    import subprocess
+
+    try:
+        head = subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=ROOT, capture_output=True,
+                              text=True, check=True).stdout.strip()
+        dirty = subprocess.run(['git', 'status', '--porcelain', '--', 'src'], cwd=ROOT,
+                               capture_output=True, text=True, check=True).stdout.splitlines()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return {'head': head, 'uncommitted_in_src': [line[3:] for line in dirty]}
 
 
 def main() -> int:
@@ -622,6 +865,7 @@ def main() -> int:
         'machine': platform.machine(), 'cpus': os.cpu_count(),
         'python': platform.python_version(),
     }
+    payload['git'] = _git_state()
     OUT.mkdir(parents=True, exist_ok=True)
     path = OUT / 'gearbox_orders.json'
     path.write_text(json.dumps(payload, indent=1, default=float))

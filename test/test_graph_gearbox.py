@@ -143,9 +143,10 @@ def test_gearbox_graph_parameters() -> None:
     ctl, ident = run.controller_config(), run.identifier_config()
     assert params['controller']['taps_w'] == ctl.taps_w == 1
     assert params['controller']['w_step'] == 'newton'
-    assert params['controller']['gate'] is False and params['controller']['watchdog_factor'] == 0
+    assert params['controller']['gate'] is True and params['identifier']['gate'] is True
+    assert params['controller']['gate_ratio'] == params['identifier']['gate_ratio'] == 0.001
     assert params['identifier']['energy_ref'] == ident.energy_ref == 0.0
-    assert params['identifier']['control_step'] == ident.control_step
+    assert params['identifier']['probe_weight'] == 'q' and params['identifier']['held_probe']
     assert params['controller']['num_references'] == 38
     assert params['driver']['num_actuators'] == params['driver']['num_errors'] == 2
 

@@ -744,6 +744,8 @@ class AdaptiveController:
                 xf_win, eps = xf_win[first:], eps[first:]
             m = len(eps)
             xf2 = xf_win.reshape(m * self.k, -1)  # rows (n, k), columns (j, i, l)
+        if rows is not None and self.supervisor.any_fired:
+            self.effort_scale = 1.0  # W was reset: its saturation history no longer applies
         if (self._newton and start + n > cfg.adapt_after and (rows is None or rows.all())
                 and not gfire):
             self._newton_step(xf2, eps, self._x_win[first:, :, 0])
@@ -988,6 +990,8 @@ class AdaptiveController:
             cfg.watchdog_ref_factor, float(n + self.taps_s), not self._newton)
         if self.gated:
             sup.record(n, fires, starts)
+        if self.gated and sup.any_fired:
+            self.effort_scale = 1.0  # W was reset: its saturation history no longer applies
         if newton and not gfire and (not self.gated or sup._flags[0, 0]):
             self._newton_step(xf2, (e_w if self._modified else e)[first:], x_now)
         self._guard_fired = gfire

@@ -115,6 +115,10 @@ class RunConfig:
                 raise ValueError(f'speed ramp {ramp!r}: needs start >= the previous end, end > '
                                  'start [s] and a positive rpm')
             last = t1
+            for t, _ in self.speed_steps:
+                if t0 <= t < t1:
+                    raise ValueError(f'speed step at {t:g} s is inside the speed ramp {ramp!r}: '
+                                     'step before or after it')
         if self.change_at_s is not None:
             if not self.change_at_s >= 0:
                 raise ValueError(f'change_at_s must be >= 0 [s], got {self.change_at_s}')

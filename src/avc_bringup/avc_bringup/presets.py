@@ -91,10 +91,13 @@ GEARBOX_ALL_FRAME = 300  # samples: 7 / 14 mesh periods at 500 / 1000 rpm
 GEARBOX_NEWTON_REG = 1e-6
 GEARBOX_ALL_TAPS_S = 256
 GEARBOX_ALL_MU_S = 0.2
-GEARBOX_CONTROL_STEP = 0.01
+#: The identification gate of 'modified' (docs/ALGORITHM.md, "Every order").
+GEARBOX_GATE_RATIO = 0.001
+GEARBOX_GATE_TAU = 1000  # samples
+GEARBOX_GATE_WATCHDOG = 3.0
 #: Probe variance of the pre-identification [N^2] and the Eq. 19 reference factor.
 GEARBOX_ALL_PROBE_VARIANCE = 100.0
-GEARBOX_ENERGY_REF_FACTOR = 6.0
+GEARBOX_ENERGY_REF_FACTOR = 30.0
 #: The control-phase probe's response at most this fraction of the uncontrolled error power.
 GEARBOX_PROBE_RATIO = 1.0
 #: The Newton step's effort weight rises while the control's peak exceeds this [N] (of 200 N).
@@ -232,15 +235,22 @@ def gearbox_run_config(*, orders: str | tuple[int, ...] = 'auto',
       N = 300 samples (the same attenuation as 150, and half the graph's per-frame hops: the
       lock-step graph runs at 3.1x real time instead of 2.65x);
     * S_hat: L_s = 256 taps (128 truncate the lightly damped low-order response: 1.7 dB of
-      error at f_m, SPEC §8), 1 s pre-identification with a constant 10 N^2 probe and
-      mu_s = 0.2, then the Eq. 19 probe with e_ref^2 measured as the mean e_w^2 over the second
-      half of the pre-identification (g = 1 at the uncontrolled level, g -> 10^(-A/10) at an
-      attenuation A) and the S_hat step x GEARBOX_CONTROL_STEP during control (with a full
-      step the W transients, (S - S_hat) * y in e_s, turn into S_hat noise and S_hat diverges
-      within 0.2 s; at 0.1 a speed step, which raises the probe to g = 1, still does);
-    * no divergence watchdog (see the code), loop-gain tracking, fall estimate or level meter
-      (the Newton loop is stable for common loop gains 0 < rho < 2 / mu_w = 10); a reversed
-      actuator is not handled yet (docs/ALGORITHM.md).
+      error at f_m, SPEC §8), 1 s pre-identification with a constant 100 N^2 probe and
+      mu_s = 0.2 (10 N^2 leaves the orders above 3.5 kHz, in the anti-alias roll-off, 0-6 dB
+      off);
+    * the probe during control ('modified'): Eq. 19 weighted by the energy of q (the part of
+      e_w the reference predicts, the controlled orders' residual), e_ref^2 = 6 x its mean in
+      the second half of the pre-identification, capped so that the modelled probe response
+      is at most the uncontrolled error power (probe_ratio 1); S_hat steps at the gate's
+      tracking step (0.01 mu_s) while W adapts;
+    * supervision ('modified'): the identification gate with its watchdog: W held until the
+      identification explains the probe to 0.1 % (gate_ratio 0.001, 1000-sample powers); when
+      P(e_w) exceeds 3 x the uncontrolled level at the opening, W is reset and held, S_hat
+      re-identified with the pre-identification's probe (held_probe) at the full normalised
+      step, and control resumes when the gate re-opens (a reversed actuator: back in
+      1.5-1.8 s); the force limit of the Newton step (180 N) keeps W from winding up;
+    * no ungated watchdog, loop-gain tracking, fall estimate or level meter (the Newton loop is
+      stable for common loop gains 0 < rho < 2 / mu_w = 10, so a rise x 3 needs none).
     """
     method = overrides.get('method', 'modified')
     online = method != GEARBOX_REFERENCE_METHOD
@@ -249,16 +259,22 @@ def gearbox_run_config(*, orders: str | tuple[int, ...] = 'auto',
                                   reference_fade=GEARBOX_REFERENCE_FADE)
     del plant['harmonics']  # the orders below (unless plant_options give them)
     plant.update(overrides.pop('plant_options', {}) or {})
-    # no ungated watchdog: its reference is the converged error level, 40x below d once every
-    # order is cancelled, so a speed step fires it and its resets then never let W re-converge
-    controller = {'gate': False, 'watchdog_factor': 0.0, 'watchdog_ungated': False,
-                  'w_step': 'newton', 'newton_reg': GEARBOX_NEWTON_REG,
-                  'force_limit': GEARBOX_FORCE_LIMIT}
+    modified = method == 'modified'
+    # The gate and its watchdog ('modified'; the identifier mirrors the controller's settings,
+    # RunConfig.identifier_config). The ungated watchdog is off: its reference is the converged
+    # error level, 40x below d once every order is cancelled, so a speed step fires it.
+    controller: dict[str, Any] = {'w_step': 'newton', 'newton_reg': GEARBOX_NEWTON_REG,
+                                  'force_limit': GEARBOX_FORCE_LIMIT, 'watchdog_ungated': False}
+    if modified:
+        controller.update(gate=True, gate_ratio=GEARBOX_GATE_RATIO, gate_tau=GEARBOX_GATE_TAU,
+                          watchdog_factor=GEARBOX_GATE_WATCHDOG)
     controller.update(overrides.pop('controller_options', {}) or {})
-    identifier = {'energy_ref': 0.0 if online else 1.0, 'gate': False, 'watchdog_factor': 0.0,
-                  'normalize_probe': False, 'control_step': GEARBOX_CONTROL_STEP,
-                  'energy_ref_factor': GEARBOX_ENERGY_REF_FACTOR, 'probe_weight': 'q',
-                  'probe_ratio': GEARBOX_PROBE_RATIO}
+    identifier: dict[str, Any] = {'energy_ref': 0.0 if online else 1.0,
+                                  'energy_ref_factor': GEARBOX_ENERGY_REF_FACTOR}
+    if modified:
+        identifier.update(probe_weight='q', probe_ratio=GEARBOX_PROBE_RATIO, held_probe=True)
+    else:  # the paper's baselines: the constant-probe step, no gate
+        identifier.update(normalize_probe=False)
     identifier.update(overrides.pop('identifier_options', {}) or {})
     cfg = RunConfig(plant='gearbox', method=method, fs=10_000.0, frame=GEARBOX_ALL_FRAME,
                     duration_s=2.0, preid_s=GEARBOX_PREID_S if online else 0.0, seed=0,

@@ -76,6 +76,11 @@ class IdentifierConfig:
                               "unmodelled response, which otherwise holds a loud probe up "
                               "while S_hat is wrong); not with decentralized",
                               choices=('e_w', 'q'), read_only=True)
+    held_probe: bool = param(False, 'with the gate: while it is closed after the start of '
+                             'control (W held at zero, e.g. after a watchdog reset), the probe is '
+                             "the pre-identification's constant probe (g = 1): a "
+                             're-identification at its accuracy, instead of the Eq. 19 probe '
+                             'capped by probe_ratio', read_only=True)
     probe_ratio: float = param(0.0, 'with energy_ref = 0: cap the Eq. 19 gain so that the '
                                'modelled probe response is at most this fraction of the '
                                'uncontrolled error power, both measured in the second half of '
@@ -98,15 +103,6 @@ class IdentifierConfig:
                                 'to mu_s: W transients leave d + S*y in e_s that Q has not yet '
                                 'followed, which would otherwise swamp the probe', lo=0.0,
                                 hi=1.0)
-    control_step: float = param(1.0, 'S_hat step after a pre-identification (during control), '
-                                'relative to mu_s: while W converges, the change of the control '
-                                'leaves (S - S_hat) * y in e_s until Q follows it, far above '
-                                'the probe response; a full step turns it into S_hat noise',
-                                lo=0.0, hi=1.0)
-    preid_tail_step: float = param(1.0, 'S_hat step in the second half of the '
-                                   'pre-identification, relative to mu_s: the first half '
-                                   'converges, the second averages (the LMS misadjustment is '
-                                   'proportional to the step)', lo=0.0, hi=1.0)
     normalize_probe: bool = param(True, 'while W is held, S_hat step per unit of the probe power '
                                   'actually applied, mu_s / (L max(P(v\'), probe_floor '
                                   'sigma^2)), P(v\') averaged over gate_tau; else per unit '
@@ -349,6 +345,8 @@ class OnlineIdentifier:
             self.gain = gain
             self.samples += n
             self._pending = None
+            if cfg.held_probe and gate and not sup.any_open:
+                self.gain = 1.0
         return _identifier_output(e_w, e_s)
 
     def _supervise(self, e: np.ndarray, e_w: np.ndarray, e_s: np.ndarray) -> np.ndarray | None:
@@ -418,9 +416,9 @@ class OnlineIdentifier:
 
     def _measure_ref(self, n: int, w_sum: float, e: np.ndarray, e_w: np.ndarray) -> None:
         """energy_ref = 0: accumulate e_w^2 (and, for probe_ratio, (e - e_w)^2 = (S_hat v')^2)
-        over the frames in the second half of the pre-identification; at its end e_ref^2 =
-        energy_ref_factor x the mean e_w^2 and the gain ceiling from probe_ratio (called before
-        ``samples`` moves on)."""
+        over the frames wholly in the second half of the pre-identification; after each,
+        e_ref^2 = energy_ref_factor x their mean e_w^2 and the gain ceiling from probe_ratio
+        (called before ``samples`` moves on)."""
         cfg = self.config
         if cfg.energy_ref:
             return
@@ -433,9 +431,10 @@ class OnlineIdentifier:
             if cfg.probe_ratio:
                 r = e - e_w
                 acc[2] += float(np.vdot(r, r))
-        if start < pre <= end:
-            w_acc, count, v_acc = self._ref_acc
-            if count and w_acc > 0.0 and math.isfinite(w_acc):
+            # the running mean, so that a frame that straddles the end of the
+            # pre-identification is already weighted by it
+            w_acc, count, v_acc = acc
+            if w_acc > 0.0 and math.isfinite(w_acc):
                 self.energy_ref2 = cfg.energy_ref_factor * w_acc / count
                 if cfg.probe_ratio and v_acc > 0.0 and math.isfinite(v_acc):
                     self.gain_max = min(cfg.gain_max, math.sqrt(cfg.probe_ratio * w_acc / v_acc))
@@ -448,6 +447,8 @@ class OnlineIdentifier:
             self.gain = np.clip(gain, cfg.gain_min, self.gain_max)
         else:
             self.gain = min(max(gain, cfg.gain_min), self.gain_max)
+            if cfg.held_probe and cfg.gate and not self.supervisor.any_open:
+                self.gain = 1.0
         self.samples += n
         self._pending = None
 
@@ -474,20 +475,10 @@ class OnlineIdentifier:
 
     @property
     def step_size(self) -> float:
-        """The applied LMS step mu_s / (L_s sigma^2) (0 when the probe variance is 0), times
-        preid_tail_step in the second half of a pre-identification and control_step from its
-        end on (by this frame's first sample)."""
+        """The applied LMS step mu_s / (L_s sigma^2) (0 when the probe variance is 0)."""
         cfg = self.config
         var = cfg.probe_variance
-        if var == 0:
-            return 0.0
-        step = cfg.mu_s / (cfg.taps * var)
-        pre = cfg.preid_samples
-        if pre and self.samples >= pre and cfg.control_step != 1.0:
-            step = step * cfg.control_step
-        elif pre and pre // 2 <= self.samples < pre and cfg.preid_tail_step != 1.0:
-            step = step * cfg.preid_tail_step
-        return step
+        return 0.0 if var == 0 else cfg.mu_s / (cfg.taps * var)
 
 
 def delta_s_db(s_true: np.ndarray, s_hat: np.ndarray) -> float:
