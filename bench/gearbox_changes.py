@@ -7,7 +7,7 @@ noise and probe samples):
 
 * overall attenuation (10 log10 P_d / P_e, positive = reduced, both sensors pooled) in 0.15 s
   windows; "back" is the time from the change to the end of the first window from which every
-  later window is within 3 dB of the unchanged run's;
+  later window is within 3 dB of the unchanged run's, with at least CONFIRM windows after it;
 * the last 0.5 s of both runs, the largest drive |u| after the change;
 * the probe: rms of v' over the 0.5 s before the change and its largest 0.15 s rms after it
   (the Eq. 19 gain's rise), in dB;
@@ -15,8 +15,8 @@ noise and probe samples):
   S_hat: 20 log10 ||S - S_hat|| / ||S||, Frobenius), median over the orders below the fade
   band, just before the change, 0.5 s and 2 s after it: whether the identification follows.
 
-Run: ``./avc python bench/gearbox_changes.py [--seeds 4] [--change gain3 ...]``; prints the
-table and writes bench/out/gearbox_changes.json.
+Run: ``./avc python bench/gearbox_changes.py [--seeds 4] [--first-seed 0] [--change gain3 ...]``;
+prints the table and a summary per change, writes bench/out/gearbox_changes.json.
 """
 
 from __future__ import annotations
@@ -39,6 +39,9 @@ from avc_bringup.presets import gearbox_run_config
 
 OUT = Path(__file__).resolve().parent / 'out' / 'gearbox_changes.json'
 WIN_S = 0.15
+#: "back" needs at least this many later windows within 3 dB (0.45 s): a run that returns only
+#: in its last window is not counted as back.
+CONFIRM = 3
 CHANGES = ('gain3', 'gain0.3', 'sign-flip')
 
 
@@ -74,7 +77,8 @@ def one(job: tuple[str, int, float, float]) -> dict[str, Any]:
     k0 = round(at_s * fs) // w + 1  # first window wholly after the change
     ok = np.abs(a_run - a_ref) <= 3.0
     back = None
-    for k in range(k0, len(ok)):
+    latest = (len(ok) - CONFIRM) * w / fs - at_s  # the latest "back" the run can show
+    for k in range(k0, len(ok) - CONFIRM):  # back, and staying back for CONFIRM windows
         if ok[k:].all():
             back = (k + 1) * w / fs - at_s
             break
@@ -93,7 +97,8 @@ def one(job: tuple[str, int, float, float]) -> dict[str, Any]:
     ds = [_delta_s_orders(s_before if t < at_s else s_after, res.s_hat_snapshots[t], freqs, fs)
           for t in snaps]
     return {'change': change, 'seed': seed, 'diverged': bool(res.diverged),
-            'back_s': back, 'last_db': pooled(res), 'unchanged_last_db': pooled(ref),
+            'back_s': back, 'back_measurable_s': latest, 'last_db': pooled(res),
+            'unchanged_last_db': pooled(ref),
             'max_drive_after_n': float(np.max(np.abs(res.u[a:]))),
             'probe_rise_db': float(20 * np.log10(v_after / v_before)) if v_before > 0 else None,
             'delta_s_orders_db': {'before': ds[0], 'after_0.5s': ds[1], 'after_2s': ds[2]},
@@ -103,28 +108,39 @@ def one(job: tuple[str, int, float, float]) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument('--seeds', type=int, default=4)
+    p.add_argument('--first-seed', type=int, default=0, help='seeds first .. first + seeds - 1')
     p.add_argument('--change', action='append', choices=CHANGES)
     p.add_argument('--at', type=float, default=2.0, help='time of the change [s of control]')
-    p.add_argument('--duration', type=float, default=4.1, help='seconds of control')
+    p.add_argument('--duration', type=float, default=5.0, help='seconds of control')
     args = p.parse_args(argv)
     jobs = [(c, s, args.at, args.duration) for c in (args.change or CHANGES)
-            for s in range(args.seeds)]
+            for s in range(args.first_seed, args.first_seed + args.seeds)]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(2) as pool:
         rows = list(pool.map(one, jobs))
-    print(f'gearbox, every order, 500 rpm: force constant changed at {args.at:g} s of '
+    rpm = float(gearbox_run_config(**json.loads(os.environ.get('AVC_BENCH_OVERRIDES') or '{}'))
+                .plant_options['rpm'])
+    print(f'gearbox, every order, {rpm:g} rpm: force constant changed at {args.at:g} s of '
           f'{args.duration:g} s (overall dB pooled over s3/s4, positive = reduced)')
     print(f"  {'change':<10} {'seed':>4} {'back <= 3 dB of unchanged':>26} {'last 0.5 s':>11} "
           f"{'unchanged':>10} {'max |u|':>8} {'probe rise':>10} "
           f"{'dS orders before / +0.5 / +2 s':>31}")
     for r in rows:
         ds = r['delta_s_orders_db']
-        back = 'never' if r['back_s'] is None else f"{r['back_s']:.2f} s"
+        back = (f"not by {r['back_measurable_s']:.2f} s" if r['back_s'] is None
+                else f"{r['back_s']:.2f} s")
         rise = 'n/a' if r['probe_rise_db'] is None else f"{r['probe_rise_db']:+.0f} dB"
         print(f"  {r['change']:<10} {r['seed']:>4} {back:>26} {r['last_db']:9.1f} dB "
               f"{r['unchanged_last_db']:8.1f} dB {r['max_drive_after_n']:6.0f} N {rise:>10} "
               f"{ds['before']:9.1f} / {ds['after_0.5s']:5.1f} / {ds['after_2s']:5.1f} dB"
               + ('  DIVERGED' if r['diverged'] else ''))
+    for c in dict.fromkeys(r['change'] for r in rows):
+        sub = [r for r in rows if r['change'] == c]
+        backs = [r['back_s'] for r in sub if r['back_s'] is not None]
+        worst = min(r['last_db'] - r['unchanged_last_db'] for r in sub)
+        print(f"  {c}: back in {len(backs)}/{len(sub)}"
+              + (f" (median {np.median(backs):.2f} s, worst {max(backs):.2f} s)" if backs else '')
+              + f'; last 0.5 s against the unchanged run: worst {worst:+.1f} dB')
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps({'rows': rows, 'wall_s': time.perf_counter() - t0,
                                'loadavg': os.getloadavg(), 'args': vars(args)}, indent=1))

@@ -51,6 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from anc_controller.newton import newton_direction
+from anc_controller.order_guard import OrderGuard
 from avc_common import kernels
 from avc_common.config import param, validate
 from avc_common.fir import TapDelayLine, fir_apply
@@ -98,12 +99,22 @@ class ControllerConfig:
                               'one order)', lo=1, hi=4096, read_only=True)
     newton_reg: float = param(1e-3, 'effort weight of each Newton block relative to its mean '
                               'path gain, per unit reference power', lo=0.0, hi=1e6)
-    force_limit: float = param(0.0, "w_step='newton': while the peak |y| of a frame exceeds "
-                               'this [actuator unit], the effort weight doubles per frame (and '
-                               'falls back by 0.8 per frame to newton_reg below it), so that a '
-                               'path too weak for the disturbance is controlled as far as the '
-                               'force allows instead of winding W up against the drive limit; '
-                               '0: off', lo=0.0, hi=1e12)
+    newton_force_limit: float = param(
+        0.0, "w_step='newton': while the peak |y| of a frame exceeds this [actuator unit], the "
+        'effort weight doubles per frame (and falls back by 0.8 per frame to newton_reg below '
+        'it), so that a path too weak for the disturbance is controlled as far as the force '
+        'allows instead of winding W up against the drive limit; 0: off', lo=0.0, hi=1e12)
+    order_guard: float = param(
+        0.0, "w_step='newton': an order (Newton block) whose line in the error stands this many "
+        'times (power) above its level without control is reset to W = 0 and held for 1, 2, '
+        '4, ... frames (anc_controller.order_guard): an order the model cannot control is '
+        'switched off alone; 0: off', lo=0.0, hi=1e6)
+    order_guard_hold: int = param(64, 'longest hold of a tripped order [frames]', lo=1,
+                                  hi=1_000_000)
+    order_guard_freq_tol: float = param(
+        0.02, "an order's level without control holds while its frequency stays within this "
+        'fraction of the frequency it was measured at (the order guard; beyond it the order is '
+        'not guarded until W is reset)', lo=1e-6, hi=1.0)
     norm_eps: float = param(1e-6, 'regularisation eps of the normalised steps', lo=0.0, hi=1e6)
     decentralized: bool = param(False, 'adapt only W_jj and Q_kk (needs I = J = K): one loop per '
                                 'reference/actuator/sensor triple', read_only=True)
@@ -568,8 +579,11 @@ class AdaptiveController:
                              f'got {self.fixed_s_hat.shape}')
         self.use_q = bool(config.method == 'modified')
         self._newton = config.w_step == 'newton'
-        self.effort_scale = 1.0  # the Newton effort weight is newton_reg x this (force_limit)
+        self.effort_scale = 1.0  # the Newton effort weight: newton_reg x this (newton_force_limit)
         self._y_peak = 0.0  # peak |y| of the frame last passed to control()
+        self.order_guard = (OrderGuard(self.i, config.newton_block, config.order_guard,
+                                       config.order_guard_hold, config.order_guard_freq_tol)
+                            if self._newton and config.order_guard else None)
         if self._newton and (config.decentralized or config.normalized or config.leak_w):
             raise ValueError("w_step='newton' has its own normalisation and effort weight: it "
                              'takes neither decentralized, normalized nor leak_w')
@@ -686,7 +700,7 @@ class AdaptiveController:
         if self.fast:
             s_hat = kernels.as_input(s_hat)
             out = self._control_fast(kernels.as_input(x), s_hat)
-            if self._newton and self.config.force_limit:
+            if self._newton and self.config.newton_force_limit:
                 self._y_peak = float(np.max(np.abs(out.y), initial=0.0))
             if self._tracker is not None:
                 # S_hat * y now: the caller may update its S_hat before update() (in place)
@@ -711,7 +725,7 @@ class AdaptiveController:
         # xf[n, (k, j), i] = sum_l S_hat[k, j, l] x_i(n - l)
         xf = s_hat.reshape(self.k * self.j, -1) @ self._taps(win, self.taps_s).transpose(0, 2, 1)
         self._xf_line.push(xf.reshape(n, -1))
-        if self._newton and cfg.force_limit:
+        if self._newton and cfg.newton_force_limit:
             self._y_peak = float(np.max(np.abs(y), initial=0.0))
         return ControlOutput(y=y, q=q)
 
@@ -733,6 +747,7 @@ class AdaptiveController:
         if self._meter is not None:
             self._steady_response(self._xf_line.window())
         eps = e_w if cfg.method == 'modified' else e
+        zero = self._blocks_zero()  # before any reset: the W that made this frame
         rows = self._supervise(e, e_w, e_s) if self.gated else None
         gfire = self._guard_frame(start, e_w) if self.guarded else False
         if gfire:
@@ -745,10 +760,10 @@ class AdaptiveController:
             m = len(eps)
             xf2 = xf_win.reshape(m * self.k, -1)  # rows (n, k), columns (j, i, l)
         if rows is not None and self.supervisor.any_fired:
-            self.effort_scale = 1.0  # W was reset: its saturation history no longer applies
+            self._w_was_reset()
         if (self._newton and start + n > cfg.adapt_after and (rows is None or rows.all())
                 and not gfire):
-            self._newton_step(xf2, eps, self._x_win[first:, :, 0])
+            self._newton_step(xf2, eps, self._x_win[first:, :, 0], zero)
         elif start + n > cfg.adapt_after and (rows is None or rows.any()) and not gfire:
             grad = eps.reshape(1, -1) @ xf2  # sum_n sum_k eps_k(n) xf[k,j,i](n - l)
             if self._w_mask is not None:
@@ -795,12 +810,29 @@ class AdaptiveController:
             self._track_gain(start, r, self._s_y, e_w)
         self._x_win = None
 
-    def _newton_step(self, xf2: np.ndarray, eps: np.ndarray, x: np.ndarray) -> None:
+    def _blocks_zero(self) -> np.ndarray | None:
+        """Whether W is zero in each Newton block (order guard), else None."""
+        if self.order_guard is None:
+            return None
+        g, b = self.order_guard.groups, self.config.newton_block
+        w = np.pad(self.w, ((0, 0), (0, g * b - self.i), (0, 0)))
+        return ~np.any(w.reshape(self.j, g, -1) != 0.0, axis=(0, 2))
+
+    def _w_was_reset(self) -> None:
+        """The gate's watchdog reset W: the force limit's and the order guard's histories no
+        longer apply."""
+        self.effort_scale = 1.0
+        if self.order_guard is not None:
+            self.order_guard.reset()
+
+    def _newton_step(self, xf2: np.ndarray, eps: np.ndarray, x: np.ndarray,
+                     zero: np.ndarray | None) -> None:
         """W <- W - mu dW with the Newton direction of the frame (anc_controller.newton):
-        xf2 (m K, J I L_w) the filtered-reference rows, eps (m, K), x (m, I) the references."""
+        xf2 (m K, J I L_w) the filtered-reference rows, eps (m, K), x (m, I) the references,
+        zero the blocks whose W made this frame without control (order guard)."""
         cfg = self.config
-        if cfg.force_limit:
-            if self._y_peak > cfg.force_limit:
+        if cfg.newton_force_limit:
+            if self._y_peak > cfg.newton_force_limit:
                 self.effort_scale = min(self.effort_scale * 2.0, 1e12)
             elif self.effort_scale > 1.0:
                 self.effort_scale = max(1.0, self.effort_scale * 0.8)
@@ -809,6 +841,11 @@ class AdaptiveController:
         step = newton_direction(xf2, eps, self._w2, power, self.w.shape, cfg.newton_block, reg)
         if step is not None:
             self._w2 -= self._mu_w() * step
+        if self.order_guard is not None and zero is not None:
+            off = self.order_guard.observe(x, eps, zero, self.samples)
+            if off.any():
+                cols = np.repeat(off, cfg.newton_block)[:self.i]
+                self.w[:, cols, :] = 0.0
 
     def _guard_frame(self, start: int, e_w: np.ndarray) -> bool:
         """The ungated divergence watchdog on this frame (before the W update): True when it
@@ -978,6 +1015,7 @@ class AdaptiveController:
         if newton:  # the frame's windows before the kernel moves the lines on
             xf2 = _line_window(self._fe, cfg.taps_w, n)[first:].reshape((n - first) * self.k, -1)
             x_now = _line_window(self._xe, 1, n)[first:, :, 0].copy()
+            zero = self._blocks_zero()  # before the kernel's resets: the W of this frame
         fires, starts, gfire = kernels.controller_update(
             e, e_w, e_s, self.gated, sup._state, sup._flags,
             (1.0 - 1.0 / sup.tau) ** n if self.gated else 1.0, sup.ratio,
@@ -991,9 +1029,9 @@ class AdaptiveController:
         if self.gated:
             sup.record(n, fires, starts)
         if self.gated and sup.any_fired:
-            self.effort_scale = 1.0  # W was reset: its saturation history no longer applies
+            self._w_was_reset()
         if newton and not gfire and (not self.gated or sup._flags[0, 0]):
-            self._newton_step(xf2, (e_w if self._modified else e)[first:], x_now)
+            self._newton_step(xf2, (e_w if self._modified else e)[first:], x_now, zero)
         self._guard_fired = gfire
         if gfire:
             self._backoff()
@@ -1071,5 +1109,7 @@ class AdaptiveController:
 
     @property
     def w_norm(self) -> float:
-        """Frobenius norm of all control filters, ||W||."""
-        return float(np.sqrt(np.sum(self.w * self.w)))
+        """Frobenius norm of all control filters, ||W|| (inf once W has overflowed: the
+        caller's divergence test reads it)."""
+        with np.errstate(over='ignore'):
+            return float(np.sqrt(np.sum(self.w * self.w)))

@@ -17,6 +17,13 @@ Sign convention, the one of every table and JSON file of the project: attenuatio
   over its rms in the window (the fall of the Eq. 19 gain, read from the signal both the
   pipeline and the graph record);
 * drive: the largest |u| in the window, and whether any sample of it is at the force limit.
+
+A speed ramp (consecutive ramps together) is one segment with its own figures: the overall
+attenuation in consecutive WINDOW_S windows over the whole ramp and their mean (the mean of the
+window dB values, the issue's figure for a run-up, >= REQUIRED_RAMP_DB), the drive over it. It
+has no order table, limit or converged-after: a line sweeps through a fixed-frequency window
+and a constant-speed limit does not apply (``bench/gearbox_orders.py`` tracks the orders of a
+ramp with the mesh phase).
 """
 
 from __future__ import annotations
@@ -37,6 +44,8 @@ ORDER_ABOVE_FLOOR_DB = 10.0
 CONVERGE_WITHIN_S = 2.0
 #: Issue 4's per-harmonic acceptance at f_m, 2 f_m, 3 f_m.
 REQUIRED_FIRST3_DB = (20.0, 30.0, 20.0)
+#: Issue 14's run-up acceptance: the overall attenuation averaged over the ramp's windows.
+REQUIRED_RAMP_DB = 10.0
 WINDOW_S = 0.5
 TEETH = 28
 U_MAX = 200.0
@@ -76,6 +85,7 @@ def gearbox_report(cfg: Any, result: Any, *, limit: bool = True) -> dict[str, An
     v = np.asarray(result.v, dtype=float)
     v0 = float(np.sqrt(np.mean(v[:cfg.frame] ** 2))) if len(v) else float('nan')
     segs = []
+    track = rpm_track(cfg, n)
     for rpm, a, b in segments(cfg, n):
         f_m = TEETH * rpm / 60.0
         w = round(WINDOW_S * fs)
@@ -83,6 +93,9 @@ def gearbox_report(cfg: Any, result: Any, *, limit: bool = True) -> dict[str, An
         if b - a < w or result.diverged:
             seg['short'] = b - a < w
             segs.append(seg)
+            continue
+        if np.ptp(track[a:b]) > 0.0:
+            segs.append(_ramp_segment(seg, track[a:b], d[a:b], e[a:b], u[a:b], w))
             continue
         sl = slice(b - w, b)
         overall = _db(np.mean(d[sl] ** 2, axis=0), np.mean(e[sl] ** 2, axis=0))
@@ -127,16 +140,47 @@ def gearbox_report(cfg: Any, result: Any, *, limit: bool = True) -> dict[str, An
             'max_drive_n': float(np.max(np.abs(u))) if len(u) else 0.0}
 
 
+def _ramp_segment(seg: dict[str, Any], rpm: np.ndarray, d: np.ndarray, e: np.ndarray,
+                  u: np.ndarray, w: int) -> dict[str, Any]:
+    """The figures of a ramp (module docstring)."""
+    m = (len(e) // w) * w
+    pd = np.mean(d[:m].reshape(-1, w, d.shape[1]) ** 2, axis=1)
+    pe = np.mean(e[:m].reshape(-1, w, e.shape[1]) ** 2, axis=1)
+    windows = _db(pd, pe)  # (windows, K)
+    seg.update(ramp=True, rpm_min=float(rpm.min()), rpm_max=float(rpm.max()),
+               rpm_start=float(rpm[0]), orders=[], limit_db=None, converged_after_s=None,
+               probe_gain_db_drop=None,
+               window_attenuation_db=[[float(v) for v in row] for row in windows],
+               ramp_mean_attenuation_db=[float(v) for v in windows.mean(axis=0)],
+               overall_attenuation_db=[float(v) for v in _db(np.mean(d[-w:] ** 2, axis=0),
+                                                             np.mean(e[-w:] ** 2, axis=0))],
+               max_drive_n=float(np.max(np.abs(u))),
+               drive_at_limit=bool(np.any(np.abs(u) >= U_MAX)))
+    return seg
+
+
+def _label(seg: dict[str, Any]) -> str:
+    if seg.get('ramp'):
+        return f"ramp {seg['rpm_min']:.0f}-{seg['rpm_max']:.0f} rpm"
+    return f"{seg['rpm']:g} rpm"
+
+
 def acceptance(report: dict[str, Any]) -> tuple[bool, list[str]]:
     """Whether the run meets the issue's acceptance, and one line per failed item."""
     fails: list[str] = []
     if report['diverged']:
         return False, ['diverged']
     for seg in report['segments']:
-        label = f"{seg['rpm']:g} rpm"
+        label = _label(seg)
         if 'overall_attenuation_db' not in seg:
             fails.append(f'{label}: shorter than the {WINDOW_S} s window')
             continue
+        if seg.get('ramp'):
+            worst = min(seg['ramp_mean_attenuation_db'])
+            if worst < REQUIRED_RAMP_DB:
+                fails.append(f'{label}: overall {worst:.1f} dB averaged over the ramp < '
+                             f'{REQUIRED_RAMP_DB:g} dB')
+            continue  # the drive may touch its limit while an order crosses a resonance
         worst = min(seg['overall_attenuation_db'])
         if worst < REQUIRED_OVERALL_DB:
             fails.append(f'{label}: overall {worst:.1f} dB < {REQUIRED_OVERALL_DB:g} dB')
@@ -163,10 +207,17 @@ def format_report(report: dict[str, Any]) -> list[str]:
              'cancelled, on the simulated plant)',
              f"  {'segment':<24} {'s3 [dB]':>8} {'s4 [dB]':>8} {'limit s3/s4':>12} "
              f"{'converged':>10} {'probe gain':>11} {'max |u|':>8}"]
+    ramps = []
     for seg in report['segments']:
         label = f"{seg['rpm']:g} rpm (f_m {seg['f_m_hz']:.1f} Hz)"
         if 'overall_attenuation_db' not in seg:
             lines.append(f'  {label:<24} (no steady window)')
+            continue
+        if seg.get('ramp'):
+            ramps.append(seg)
+            att = seg['ramp_mean_attenuation_db']
+            lines.append(f"  {_label(seg) + ' *':<24} {att[0]:8.1f} {att[1]:8.1f} {'-':>12} "
+                         f"{'-':>10} {'-':>11} {seg['max_drive_n']:6.1f} N")
             continue
         att = seg['overall_attenuation_db']
         lim = seg.get('limit_db')
@@ -177,6 +228,13 @@ def format_report(report: dict[str, Any]) -> list[str]:
                      f"{'never' if conv is None else f'{conv:.2f} s':>10} "
                      f"{'n/a' if drop is None else f'{-drop:+.0f} dB':>11} "
                      f"{seg['max_drive_n']:6.1f} N")
+    for seg in ramps:
+        win = np.asarray(seg['window_attenuation_db'])
+        lines.append(f"  * {_label(seg)} from {seg['start_s']:.1f} to {seg['end_s']:.1f} s: "
+                     f'the mean of its {len(win)} windows of {WINDOW_S} s (issue 14: >= '
+                     f'{REQUIRED_RAMP_DB:g} dB), lowest window {win.min(axis=0)[0]:.1f} / '
+                     f'{win.min(axis=0)[1]:.1f} dB; no order table, limit or converged-after on '
+                     'a ramp (bench/gearbox_orders.py tracks its orders)')
     for seg in report['segments']:
         if not seg.get('orders'):
             continue

@@ -102,6 +102,9 @@ GEARBOX_ENERGY_REF_FACTOR = 30.0
 GEARBOX_PROBE_RATIO = 1.0
 #: The Newton step's effort weight rises while the control's peak exceeds this [N] (of 200 N).
 GEARBOX_FORCE_LIMIT = 180.0
+#: An order whose line stands this many times (power) above its level without control is
+#: switched off alone (anc_controller.order_guard).
+GEARBOX_ORDER_GUARD = 4.0
 
 
 def gearbox_plant_options(**overrides: Any) -> dict[str, Any]:
@@ -239,7 +242,7 @@ def gearbox_run_config(*, orders: str | tuple[int, ...] = 'auto',
       mu_s = 0.2 (10 N^2 leaves the orders above 3.5 kHz, in the anti-alias roll-off, 0-6 dB
       off);
     * the probe during control ('modified'): Eq. 19 weighted by the energy of q (the part of
-      e_w the reference predicts, the controlled orders' residual), e_ref^2 = 6 x its mean in
+      e_w the reference predicts, the controlled orders' residual), e_ref^2 = 30 x its mean in
       the second half of the pre-identification, capped so that the modelled probe response
       is at most the uncontrolled error power (probe_ratio 1); S_hat steps at the gate's
       tracking step (0.01 mu_s) while W adapts;
@@ -248,7 +251,10 @@ def gearbox_run_config(*, orders: str | tuple[int, ...] = 'auto',
       P(e_w) exceeds 3 x the uncontrolled level at the opening, W is reset and held, S_hat
       re-identified with the pre-identification's probe (held_probe) at the full normalised
       step, and control resumes when the gate re-opens (a reversed actuator: back in
-      1.5-1.8 s); the force limit of the Newton step (180 N) keeps W from winding up;
+      1.5-1.8 s); the force limit of the Newton step (180 N) keeps W from winding up; the
+      order guard resets and holds an order that rises 6 dB above its level without control
+      (measured at the same frequency: an order the re-identified S_hat cannot control, in
+      the anti-alias roll-off);
     * no ungated watchdog, loop-gain tracking, fall estimate or level meter (the Newton loop is
       stable for common loop gains 0 < rho < 2 / mu_w = 10, so a rise x 3 needs none).
     """
@@ -264,7 +270,8 @@ def gearbox_run_config(*, orders: str | tuple[int, ...] = 'auto',
     # RunConfig.identifier_config). The ungated watchdog is off: its reference is the converged
     # error level, 40x below d once every order is cancelled, so a speed step fires it.
     controller: dict[str, Any] = {'w_step': 'newton', 'newton_reg': GEARBOX_NEWTON_REG,
-                                  'force_limit': GEARBOX_FORCE_LIMIT, 'watchdog_ungated': False}
+                                  'newton_force_limit': GEARBOX_FORCE_LIMIT,
+                                  'order_guard': GEARBOX_ORDER_GUARD, 'watchdog_ungated': False}
     if modified:
         controller.update(gate=True, gate_ratio=GEARBOX_GATE_RATIO, gate_tau=GEARBOX_GATE_TAU,
                           watchdog_factor=GEARBOX_GATE_WATCHDOG)

@@ -538,13 +538,9 @@ def _gearbox_report(cfg: RunConfig, result: RunResult) -> tuple[dict[str, Any], 
 def _criteria() -> str:
     """The acceptance criteria of avc_bringup.gearbox_report, in words."""
     from avc_bringup import gearbox_report as gr
-    overall = getattr(gr, 'REQUIRED_OVERALL_DB', None)
-    order = getattr(gr, 'REQUIRED_ORDER_DB', None)
-    within = getattr(gr, 'CONVERGE_WITHIN_S', None)
-    if None in (overall, order, within):
-        return 'gearbox_report.acceptance'
-    return (f'overall >= {overall:g} dB, each order >= {order:g} dB, converged within '
-            f'{within:g} s')
+    return (f'constant speed: overall >= {gr.REQUIRED_OVERALL_DB:g} dB, each order >= '
+            f'{gr.REQUIRED_ORDER_DB:g} dB, converged within {gr.CONVERGE_WITHIN_S:g} s; a ramp: '
+            f'overall >= {gr.REQUIRED_RAMP_DB:g} dB averaged over its windows')
 
 
 def gearbox_output(cfg: RunConfig, result: RunResult, json_path: Path | None) -> int:

@@ -178,3 +178,35 @@ def test_fir_default_output_has_the_positive_attenuation(tmp_path, capsys):
     assert row.split()[:6] == ['attenuation', '(last', '20', '%,', 'positive', '=']
     assert row.endswith(f"{data['attenuation_db_reduced']:.1f} dB")
     assert float(row.split()[-2]) > 200.0
+
+
+def test_a_ramp_is_reported_by_its_windows_without_an_order_table() -> None:
+    """A run-up is one segment: the overall attenuation per 0.5 s window and their mean (the
+    issue's >= 10 dB), no order table, limit or converged-after (a line sweeps through a
+    fixed-frequency window); the acceptance reads the mean. Synthetic signals: e = d / 10
+    (20 dB) in the first half of the ramp and e = d (0 dB) in the second, mean 10 dB."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from avc_bringup import gearbox_report as gr
+    cfg = gearbox_run_config(duration_s=2.0, speed_ramps=((0.0, 1.0, 700.0), (1.0, 2.0, 500.0)))
+    n = round(2.0 * cfg.fs)
+    d = np.random.default_rng(0).standard_normal((n, 2))
+    e = d.copy()
+    e[: n // 2] /= 10.0
+    res = SimpleNamespace(e=e, d=d, u=np.full((n, 2), 3.0), v=np.ones((n, 2)), diverged=False)
+    rep = gr.gearbox_report(cfg, res)
+    (seg,) = rep['segments']
+    assert seg['ramp'] and (seg['rpm_min'], seg['rpm_max']) == (500.0, 700.0)
+    assert seg['orders'] == [] and seg['limit_db'] is None and seg['converged_after_s'] is None
+    np.testing.assert_allclose(np.asarray(seg['window_attenuation_db']),
+                               [[20.0, 20.0]] * 2 + [[0.0, 0.0]] * 2, atol=1e-9)
+    np.testing.assert_allclose(seg['ramp_mean_attenuation_db'], [10.0, 10.0], atol=1e-9)
+    assert gr.acceptance(rep) == (True, [])
+    e[n // 2:] *= 1.1  # -0.8 dB in the second half: the mean falls below 10 dB
+    ok, fails = gr.acceptance(gr.gearbox_report(cfg, res))
+    assert not ok and 'averaged over the ramp' in fails[0]
+    lines = gr.format_report(rep)
+    assert lines[2].lstrip().startswith('ramp 500-700 rpm *')
+    assert not any(line.startswith('orders at') for line in lines)
