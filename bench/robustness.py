@@ -234,7 +234,9 @@ def fault_malformed_frames() -> FaultRow:
     faults: dict[int, list[tuple[str, bytes]]] = {
         1: [('reference', frame(1, channels=2))], 2: [('reference', frame(2, length=n - 3))],
         3: [('reference', frame(3, rate=8000.0))], 4: [('error_w', frame(4, 2, bad=np.nan))],
-        5: [('error', frame(5, bad=np.inf))], 7: [('reference', frame(6))],       # duplicate
+        5: [('error', frame(5, bad=np.inf))],
+        # duplicate: other samples (the same samples are a re-send, a repeat the join drops)
+        7: [('reference', frame_to_cdr(2.0 * x[6 * n:7 * n], 6 * n, fs))],
         8: [('reference', frame(5))],                                              # stale
         9: [('error', frame(9)[:-13])],                                            # truncated
         10: [('reference', frame_to_cdr(x[:n], 10 * n + 3, fs))],                  # off grid

@@ -91,7 +91,9 @@ def test_controller_refuses_malformed_frames_and_keeps_controlling(ros, procs,
         if k != 8:
             pubs['plant/reference'].publish(good['reference'](k))
         if k == 7:
-            pubs['plant/reference'].publish(good['reference'](7))  # duplicate
+            # duplicate (other samples: a second writer; the same samples are a re-send, a
+            # repeat that the join drops without counting it as a fault)
+            pubs['plant/reference'].publish(encode_frame(2 * x[7 * N:8 * N], 7 * N, FS))
         ros.spin_until(lambda k=k: len(controls) > k or proc.poll() is not None, 20,
                        f'control frame {k}')
         pubs['spid/error_w'].publish(good['error_w'](k))

@@ -14,6 +14,7 @@ import pytest
 
 from avc_bringup.launcher import (
     GraphError,
+    apply_overrides,
     load_graph,
     node_command,
     resolve_executable,
@@ -81,6 +82,17 @@ def test_node_command_matches_ros2_run_conventions() -> None:
     assert "plant_options:='{change_at: 5}'" in cmd
     assert 'duration_s:=2.0' in cmd
     assert cmd[-4:] == ['-r', '__ns:=/rig1', '-r', '__node:=plant']
+
+
+def test_the_hardware_bridge_waits_for_the_drivers_reference_reader_too() -> None:
+    # issue 17: the driver's watchdog subscribes plant/reference; counted as the controller's,
+    # the bridge started once it had matched, and a controller matched later lost reference[0]
+    sim, rig = load_graph('fir-benchmark-rig'), load_graph('fir-benchmark-rig')
+    apply_overrides(sim, duration=1.0)
+    apply_overrides(rig, duration=1.0, plant='hardware', backend='loopback')
+    want = sim.node('plant').parameters['reference_subscribers'] + 1
+    assert rig.node('plant').parameters['reference_subscribers'] == want
+    assert rig.node('driver').parameters['watchdog_timeout_s'] > 0
 
 
 def test_bad_descriptions_are_clear_errors(tmp_path) -> None:

@@ -9,7 +9,14 @@ messages as ``gear_plant_sim.plant_node``, so a graph swaps one for the other by
 Start-up handshake: the first ``warmup_frames`` frames are exchanged in lock-step (each waits
 for its drive frame), so that the peers' first-frame costs (imports, first BLAS calls, a DDS
 repair stall of seconds) do not overflow their joins; then the device clock is re-anchored
-(``Backend.resync``) and the run free-runs.
+(``Backend.resync``) and the run free-runs. A handshake frame whose drive has not come after
+``warmup_resend_s`` is published again (the same messages), until it comes or
+``warmup_timeout_s`` is over: a consumer whose own side of a DDS match completed after the
+first send never got that volatile sample (the bridge's writer had already counted its reader),
+and without a frame nothing downstream ever moves; a consumer that did get it drops the repeat
+(``FrameJoin``: same first_sample, same samples) and re-sends its own output of that frame
+(``AvcNode.make_join``), in case that was what got lost. The failure names the matched peers
+and the last drive frame seen.
 
 An I/O thread runs the device loop (the device's clock paces it; the loopback's is the wall
 clock): read input frame m (blocks until it is complete), publish reference[m] and error[m],
@@ -91,6 +98,10 @@ class BridgeNodeConfig(PlantSidePeerCounts):
                                read_only=True)
     warmup_timeout_s: float = param(30.0, 'wall time a handshake frame may wait for its drive '
                                     '[s]', lo=0.1, hi=3600.0, read_only=True)
+    warmup_resend_s: float = param(0.25, 'start-up handshake: publish a frame again when its '
+                                   'drive has not come after this wall time [s] (a reader that '
+                                   'matched after the send never got it; the consumers drop '
+                                   'repeats)', lo=0.001, hi=3600.0, read_only=True)
     miss_policy: str = param('hold', 'drive frame late: hold the last one or output zero',
                              choices=('hold', 'zero'))
     max_held_frames: int = param(5, 'consecutive late drive frames held before zero', lo=0,
@@ -167,7 +178,8 @@ class BridgeNode(AvcNode):
         self.pub_out = (self.create_publisher(SignalFrame, 'bridge/output', LOCKSTEP_PUB)
                         if cfg.publish_output else None)
         self.pub_clock = self.create_publisher(Clock, '/clock', CLOCK)
-        self.join = self.make_join('drive', frame_size=self.n, fs=self.fs, paced=True)
+        self.join = self.make_join('drive', frame_size=self.n, fs=self.fs, paced=True,
+                                   answer_repeats=False)  # (its own re-sends start them)
         self.join.add_input('drive', j)
         self.sub_drive = self.create_subscription(SignalFrame, 'actuator/drive', self._on_drive,
                                                   LOCKSTEP)
@@ -181,6 +193,8 @@ class BridgeNode(AvcNode):
         self._u_last = np.zeros((self.n, j))
         self._held = 0
         self._t_ref: dict[int, float] = {}
+        self._sent: list[tuple[Any, SignalFrame]] = []  # the last frame's messages (re-sends)
+        self._last_drive: int | None = None  # first_sample of the newest drive frame seen
         self.round_trips: list[float] = []
         self.frame = 0
         self._t_start = self._t_free = 0.0
@@ -281,24 +295,51 @@ class BridgeNode(AvcNode):
                 self.get_logger().error(f'stopping the backend: {err}')
 
     def _wait_for_drive(self, m: int) -> None:
-        """Handshake frame m: block until drive[m] is there (the chain did frame m)."""
+        """Handshake frame m: block until drive[m] is there (the chain did frame m); publish
+        frame m again every ``warmup_resend_s`` until then (module docstring)."""
         pending = self.join.inputs['drive'].pending
-        with self._lock:
-            if not self._lock.wait_for(lambda: m * self.n in pending or self._stop.is_set(),
-                                       timeout=self.cfg.warmup_timeout_s):
-                raise BackendError(f'start-up handshake: no drive frame {m} within '
-                                   f'{self.cfg.warmup_timeout_s} s (is the driver running?)')
+        resend, timeout = self.cfg.warmup_resend_s, self.cfg.warmup_timeout_s
+        deadline = time.monotonic() + timeout
+        sends = 1
+        while True:
+            left = deadline - time.monotonic()
+            with self._lock:
+                if self._lock.wait_for(lambda: m * self.n in pending or self._stop.is_set(),
+                                       timeout=max(min(resend, left), 0.0)):
+                    return
+            if left <= resend:
+                break
+            for pub, msg in self._sent:
+                pub.publish(msg)
+            sends += 1
+            self.counters['handshake_resends'] += 1
+        if self.trace is not None:
+            self.trace.summary(f'handshake frame {m}')
+        last = 'none' if self._last_drive is None else f'frame {self._last_drive // self.n}'
+        raise BackendError(
+            f'start-up handshake: no drive frame {m} within {timeout} s ({sends} sends of '
+            f'frame {m}); matched: {self.pub_ref.get_subscription_count()} subscribers of '
+            f'plant/reference, {self.pub_err.get_subscription_count()} of plant/error, '
+            f'{self.sub_drive.get_publisher_count()} publishers of actuator/drive; last drive '
+            f'received: {last}; the chain plant/reference -> controller -> anc/control -> '
+            'driver -> actuator/drive stopped (see the peers\' logs)')
 
     def _publish_inputs(self, frame: Any) -> None:
         x, e = self.io.inputs_to_signals(frame.inputs)
         k0, fid = self.frame * self.n, self.cfg.frame_id
-        self.pub_ref.publish(encode_frame(x, k0, self.fs, self._names['x'], fid))
+        ref = encode_frame(x, k0, self.fs, self._names['x'], fid)
+        self.pub_ref.publish(ref)
         self._t_ref[k0] = time.perf_counter()
         if len(self._t_ref) > 1000:
             self._t_ref.pop(next(iter(self._t_ref)))
-        self.pub_err.publish(encode_frame(e, k0, self.fs, self._names['e'], fid))
+        sent = [(self.pub_ref, ref),
+                (self.pub_err, encode_frame(e, k0, self.fs, self._names['e'], fid))]
         if frame.disturbance is not None:
-            self.pub_dist.publish(encode_frame(frame.disturbance, k0, self.fs, (), fid))
+            sent.append((self.pub_dist, encode_frame(frame.disturbance, k0, self.fs, (), fid)))
+        for pub, msg in sent[1:]:
+            pub.publish(msg)
+        if self.frame < self.cfg.warmup_frames:  # kept for the handshake's re-sends
+            self._sent = sent
         self.frame += 1
         self.counters['frames'] += 1
         self.pub_clock.publish(Clock(clock=stamp(self.frame * self.n, self.fs)))
@@ -334,6 +375,7 @@ class BridgeNode(AvcNode):
 
     # -- executor side --------------------------------------------------------------------
     def _on_drive(self, msg: SignalFrame) -> None:
+        self._last_drive = int(msg.first_sample)
         t_ref = self._t_ref.pop(msg.first_sample, None)
         if t_ref is not None:
             self.round_trips.append(time.perf_counter() - t_ref)

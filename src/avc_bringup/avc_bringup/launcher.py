@@ -305,7 +305,11 @@ def swap_plant(graph: Graph, plant: str = 'sim', backend: str | None = None) -> 
     The node keeps its name, params files and parameters (the loopback backend's plant core
     reads the plant's), and also reads driver.yaml (GMA) and bridge.yaml (channel map,
     calibration, backend). The driver's watchdog is turned on (:data:`HARDWARE_WATCHDOG_S`):
-    lock-step never times out, a rig must. Nothing else changes.
+    lock-step never times out, a rig must. The watchdog subscribes ``plant/reference``, so the
+    bridge waits for one more reader of it per driver (``reference_subscribers``): counting
+    the controller's and the driver's readers as one, it started as soon as the driver's had
+    matched, and a controller that matched later never got reference[0] (the start-up hang of
+    issue 17). Nothing else changes.
 
     :raises GraphError: for an unknown ``plant`` or a graph without a node ``plant``.
     """
@@ -321,9 +325,11 @@ def swap_plant(graph: Graph, plant: str = 'sim', backend: str | None = None) -> 
     spec.parameters.pop('mode', None)
     if backend is not None:
         spec.parameters['backend'] = backend
-    for node in graph.nodes:
-        if node.executable == 'driver_node':
-            node.parameters['watchdog_timeout_s'] = HARDWARE_WATCHDOG_S
+    drivers = [node for node in graph.nodes if node.executable == 'driver_node']
+    for node in drivers:
+        node.parameters['watchdog_timeout_s'] = HARDWARE_WATCHDOG_S
+    spec.parameters['reference_subscribers'] = (
+        int(spec.parameters.get('reference_subscribers', 1)) + len(drivers))
 
 
 #: The nodes told ``free_running: true`` when the plant side is paced by a clock.

@@ -7,11 +7,18 @@ join then expects ``first_sample + N``. Frames that do not fit are refused and c
 (:data:`avc_common.frames.REASONS`):
 
 * ``channels``, ``length``, ``rate``, ``non-finite``: the frame's shape, rate or values;
-* ``duplicate``: a second frame for a ``first_sample`` already held (or already joined);
+* ``duplicate``: a second frame for a ``first_sample`` already held (or already joined),
+  with other samples;
 * ``stale``: a frame older than the next expected one (out of order, or too late: a paced
   consumer already moved on with :meth:`FrameJoin.take`);
 * ``gap``: a frame not on the grid ``start + k N``, or too far ahead to be buffered (the frames in
   between are lost).
+
+Repeats: a frame equal to the one already held or last joined for its ``first_sample`` (same
+samples) is a producer's re-send, not a fault: it is dropped and counted as ``repeats``, never
+refused. The hardware bridge re-sends each frame of its start-up handshake until that frame's
+drive arrives (a reader whose side of a DDS match completed after the first send never got
+it); a consumer that did get it joins it once.
 
 Resync (``resync=True``: free-running graphs only; lock-step keeps the default, refuse, and is
 unchanged). A free-running producer is paced by a clock that does not wait: after a stall, a
@@ -51,6 +58,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from avc_common.frames import RATE_RTOL, REASONS, Frame, FrameError, check_frame, decode_frame
 
 #: Called with the first_sample and {input name: frame} of each complete set.
@@ -59,6 +68,8 @@ JoinCallback = Callable[[int, dict[str, Any]], None]
 RefuseCallback = Callable[[str, str, str], None]
 #: Called with (next expected first_sample, first_sample re-aligned on, 'ahead' | 'restart').
 ResyncCallback = Callable[[int, int, str], None]
+#: Called with (input name, first_sample) for each repeat (a re-sent frame, dropped).
+RepeatCallback = Callable[[str, int], None]
 
 
 @dataclass
@@ -70,6 +81,7 @@ class JoinInput:
     :param fs: expected sample rate [Hz], or None (any; the join's rate if it has one).
     :param required: whether a join waits for it; optional inputs are included when present.
     :param pending: frames held, by first_sample.
+    :param last: (first_sample, frame) of the frame it gave to the last complete set.
     """
 
     name: str
@@ -77,6 +89,20 @@ class JoinInput:
     fs: float | None
     required: bool = True
     pending: dict[int, Any] = field(default_factory=dict)
+    last: tuple[int, Any] | None = None
+
+
+def same_frame(a: Any, b: Any) -> bool:
+    """Whether two frames (or payloads) of one first_sample carry the same samples: a re-send."""
+    if a is b:
+        return True
+    data_a, data_b = getattr(a, 'data', None), getattr(b, 'data', None)
+    if data_a is None or data_b is None:
+        return False
+    try:
+        return bool(np.array_equal(np.asarray(data_a), np.asarray(data_b)))
+    except (TypeError, ValueError):
+        return False
 
 
 class FrameJoin:
@@ -87,7 +113,8 @@ class FrameJoin:
                  restarts: bool = True,
                  on_join: JoinCallback | None = None,
                  on_refuse: RefuseCallback | None = None,
-                 on_resync: ResyncCallback | None = None) -> None:
+                 on_resync: ResyncCallback | None = None,
+                 on_repeat: RepeatCallback | None = None) -> None:
         """Create an empty join.
 
         :param frame_size: N, or None to learn it from the first accepted frame.
@@ -103,6 +130,7 @@ class FrameJoin:
         :param on_join: callback for each complete set, in sequence order.
         :param on_refuse: callback for each refused frame (for a throttled log line).
         :param on_resync: callback for each re-alignment (``resync=True`` only).
+        :param on_repeat: callback for each repeat (a re-sent frame; dropped, not refused).
         """
         if frame_size is not None and frame_size < 1:
             raise ValueError(f'frame_size must be >= 1, got {frame_size}')
@@ -119,11 +147,13 @@ class FrameJoin:
         self.on_join = on_join
         self.on_refuse = on_refuse
         self.on_resync = on_resync
+        self.on_repeat = on_repeat
         self.inputs: dict[str, JoinInput] = {}
         self.refused: Counter[str] = Counter({reason: 0 for reason in REASONS})
         self.joined = 0
         self.skipped = 0
         self.resyncs = 0
+        self.repeats = 0  # re-sent frames dropped (same first_sample, same samples)
         self.last_refusal = ''
         self._last_joined: int | None = None
 
@@ -156,11 +186,11 @@ class FrameJoin:
             raise KeyError(f'unknown join input {name!r}; registered: {", ".join(self.inputs)}')
         try:
             frame = self._validate(inp, frame)
-            self._place(inp, frame)
+            placed = self._place(inp, frame)
         except FrameError as err:
             self._refuse(name, err.reason, str(err))
             return []
-        return [] if self.paced else self._fire()
+        return [] if self.paced or not placed else self._fire()
 
     def take(self, first_sample: int) -> dict[str, Any] | None:
         """Paced consumers: take the set for ``first_sample`` now, complete or not.
@@ -190,6 +220,7 @@ class FrameJoin:
         every buffered frame and expect it next, even if it is behind. Counted as a resync."""
         for i in self.inputs.values():
             i.pending.clear()
+            i.last = None
         self.resyncs += 1
         self.last_refusal = (f'resync (restart): expected first_sample {self.next_first_sample}'
                              f', re-aligned on {first_sample}')
@@ -212,9 +243,10 @@ class FrameJoin:
         return sum(len(i.pending) for i in self.inputs.values())
 
     def status(self) -> dict[str, int]:
-        """Counters for diagnostics: joined, skipped, resyncs, pending, refused/<reason>."""
+        """Counters for diagnostics: joined, skipped, resyncs, repeats, pending,
+        refused/<reason>."""
         out = {'joined': self.joined, 'skipped': self.skipped, 'resyncs': self.resyncs,
-               'pending': self.pending_count(),
+               'repeats': self.repeats, 'pending': self.pending_count(),
                'next_first_sample': self.next_first_sample}
         out.update({f'refused/{r}': n for r, n in self.refused.items()})
         return out
@@ -237,8 +269,15 @@ class FrameJoin:
             self.frame_size = frame.length
         return frame
 
-    def _place(self, inp: JoinInput, frame: Any) -> None:
+    def _place(self, inp: JoinInput, frame: Any) -> bool:
+        """Buffer a validated frame; False for a repeat (dropped), FrameError to refuse."""
         k = int(frame.first_sample)
+        held = inp.pending.get(k, inp.last[1] if inp.last and inp.last[0] == k else None)
+        if held is not None and same_frame(held, frame):
+            self.repeats += 1
+            if self.on_repeat is not None:
+                self.on_repeat(inp.name, k)
+            return False
         nxt = self.next_first_sample
         if k == self._last_joined:
             raise FrameError('duplicate', f'a second frame with first_sample {k} (already joined)')
@@ -261,6 +300,7 @@ class FrameJoin:
             raise FrameError('gap', f'first_sample {k} is {ahead} frames ahead of the next '
                              f'expected {nxt} (frames lost in between?)')
         inp.pending[k] = frame
+        return True
 
     def _realign(self) -> bool:
         """resync: re-align on a complete set that is not the next expected one (see the
@@ -289,6 +329,8 @@ class FrameJoin:
         for i in self.inputs.values():
             for key in [key for key in i.pending if key < k or key >= old_from]:
                 del i.pending[key]
+        for i in self.inputs.values():
+            i.last = None
         self.start = k  # the grid follows the producer (a restart may change it)
         self.next_first_sample = k
         self._last_joined = None
@@ -317,6 +359,8 @@ class FrameJoin:
                 self._advance(k)
             return None
         found = {name: i.pending.pop(k) for name, i in self.inputs.items() if k in i.pending}
+        for name, frame in found.items():
+            self.inputs[name].last = (k, frame)
         self.joined += 1
         self._last_joined = k
         self._advance(k)
@@ -355,8 +399,13 @@ class PaceMonitor:
         self._count = 0
 
     def arrived(self, first_sample: int, now: float) -> bool:
-        """Register a frame arriving at ``now`` [s, monotonic]; return whether it may adapt."""
+        """Register a frame arriving at ``now`` [s, monotonic]; return whether it may adapt.
+
+        A second arrival of the frame registered last (a re-send) changes nothing.
+        """
         last = self._last
+        if last is not None and first_sample == last[0]:
+            return self._count >= self.run
         paced = (last is not None and first_sample == last[0] + self.n
                  and now - last[1] >= 0.5 * self.period)
         self._count = self._count + 1 if paced else 0

@@ -13,7 +13,13 @@
   else the end of the last frame its joins completed, with no /clock subscription);
 * ``monitor(values, frame_index)``: decimated scalar topics ``monitor/<name>``
   (std_msgs/Float64), published every ``monitor_decimation`` frames;
-* ``finish(code)``: end the run; :func:`run_node` then returns ``code``.
+* ``finish(code)``: end the run; :func:`run_node` then returns ``code``;
+* repeats: a join made by ``make_join`` that drops a re-sent input frame (same first_sample,
+  same samples: the hardware bridge's start-up handshake) re-sends the node's own last output
+  frame of that first_sample (:meth:`AvcNode._answer_repeat`), so that a frame lost on any hop
+  of the chain is repeated too;
+* ``AVC_TRACE=1`` in the environment: :class:`TopicTrace` logs what the node matched, sent
+  and received (first frames, matched events, a summary at exit).
 
 :func:`run_node` is the Jazzy main pattern (init, EventsExecutor driven by spin_once so that
 SIGINT/SIGTERM stop it, KeyboardInterrupt/ExternalShutdownException, destroy_node and
@@ -28,6 +34,7 @@ from __future__ import annotations
 
 import inspect
 import math
+import os
 import sys
 import time
 from collections import Counter
@@ -47,6 +54,8 @@ from avc_common.config import ConfigError, param
 from avc_common.join import FrameJoin
 from avc_common.params import ConfigParameters
 from avc_common.qos import MONITOR
+from avc_common.topic_trace import TRACE_ENV, TopicTrace, first_sample_of
+from avc_interfaces.msg import SignalFrame
 
 #: Exit status of a node that could not start because of its configuration.
 EXIT_CONFIG = 2
@@ -64,7 +73,10 @@ class AvcNode(Node):
         :param monitor_decimation: frames between two monitor/* samples.
         :param kwargs: passed to rclpy's Node.
         """
+        self.trace: TopicTrace | None = None
         super().__init__(node_name, **kwargs)
+        if os.environ.get(TRACE_ENV, '') not in ('', '0'):
+            self.trace = TopicTrace(self)
         self.exit_code: int | None = None
         self.counters: Counter[str] = Counter()
         self.monitor_decimation = monitor_decimation
@@ -82,6 +94,62 @@ class AvcNode(Node):
         self._drain_timer = self.create_timer(DRAIN_PERIOD_S,
                                               lambda: drain_subscriptions(self.subscriptions),
                                               clock=self._steady)
+
+    # -- publishers and subscriptions: repeats, AVC_TRACE=1 -------------------------------
+    def create_publisher(self, msg_type: Any, topic: str, qos_profile: Any,
+                         **kwargs: Any) -> Any:
+        """rclpy's, traced with ``AVC_TRACE=1`` (:class:`TopicTrace`)."""
+        trace = getattr(self, 'trace', None)
+        if trace is not None and 'event_callbacks' not in kwargs:
+            kwargs['event_callbacks'] = trace.publisher_events(topic)
+        pub = super().create_publisher(msg_type, topic, qos_profile, **kwargs)
+        if trace is not None:
+            trace.wrap_publisher(pub)
+        if msg_type is SignalFrame:
+            self._remember_last(pub)
+        return pub
+
+    def _remember_last(self, pub: Any) -> None:
+        """Keep the last frame ``pub`` published, for :meth:`_answer_repeat`."""
+        last = getattr(self, '_last_out', None)
+        if last is None:
+            last = self._last_out = {}
+        publish = pub.publish
+
+        def remembered(msg: Any) -> None:
+            publish(msg)
+            last[pub] = msg
+
+        pub.publish = remembered
+
+    def _answer_repeat(self, name: str, first_sample: int) -> None:
+        """A join dropped a re-sent input frame: re-send this node's own output frames of that
+        first_sample (if it published one last), once each.
+
+        The hardware bridge re-sends a start-up handshake frame until its drive comes
+        (actuator_driver.bridge_node). A peer that had it already answered it, but its answer
+        may be what was lost (its writer counted a reader that had not matched it yet): so
+        the repeat travels down the chain, each node re-sending its answer, and a node that
+        never got a frame takes the re-send as new. Never in lock-step (nothing re-sends
+        there); the bridge's own join does not answer (``answer_repeats=False``).
+        """
+        for pub, msg in list(getattr(self, '_last_out', {}).items()):
+            if first_sample_of(msg) == first_sample:
+                pub.publish(msg)
+                self.counters['repeats_answered'] += 1
+
+    def create_subscription(self, msg_type: Any, topic: str, callback: Callable[[Any], None],
+                            qos_profile: Any, **kwargs: Any) -> Any:
+        """rclpy's, traced with ``AVC_TRACE=1`` (:class:`TopicTrace`)."""
+        trace = getattr(self, 'trace', None)
+        if trace is None:
+            return super().create_subscription(msg_type, topic, callback, qos_profile, **kwargs)
+        if 'event_callbacks' not in kwargs:
+            kwargs['event_callbacks'] = trace.subscription_events(topic)
+        sub = super().create_subscription(msg_type, topic, trace.wrap_callback(topic, callback),
+                                          qos_profile, **kwargs)
+        trace.subs[topic] = (sub, trace.subs[topic][1])
+        return sub
 
     # -- configuration --------------------------------------------------------------------
     def declare_config(self, config: Any, prefix: str = '', read_only: Sequence[str] = (),
@@ -107,7 +175,10 @@ class AvcNode(Node):
         """A FrameJoin reported on /diagnostics as ``name``, refusals logged (throttled).
 
         :param name: the join's name in diagnostics and log lines.
-        :param kwargs: FrameJoin arguments.
+        :param kwargs: FrameJoin arguments, and ``answer_repeats`` (default True: a re-sent
+            input frame is answered by re-sending this node's output frames of that
+            first_sample, :meth:`_answer_repeat`; False for the frame's originator, the
+            bridge, whose own re-sends started it).
         """
         logged: dict[tuple[str, str], list[float]] = {}
 
@@ -123,6 +194,8 @@ class AvcNode(Node):
                                           f'{message}')
 
         user_resync = kwargs.pop('on_resync', None)
+        if kwargs.pop('answer_repeats', True):
+            kwargs.setdefault('on_repeat', self._answer_repeat)
 
         def resync(expected: int, first_sample: int, kind: str) -> None:
             # rare (a stall, a lost frame, a restarted peer): every one is logged
@@ -427,6 +500,8 @@ def run_node(node_cls: type[Node], args: list[str] | None = None) -> int:
         return EXIT_CONFIG
     finally:
         if node is not None:
+            if getattr(node, 'trace', None) is not None:
+                node.trace.summary('exit')
             _log_cpu(node)
             _stop_profile(profile, node.get_name())
             node.destroy_node()

@@ -68,12 +68,13 @@ def test_non_finite_message_is_refused() -> None:
 
 
 def test_duplicates_before_and_after_join() -> None:
+    # (a second frame with the same samples is a re-send: test_a_resent_frame_...)
     j = make()
     j.offer('a', frame(0))
-    j.offer('a', frame(0))
+    j.offer('a', frame(0, value=1.0))
     assert j.refused['duplicate'] == 1
     j.offer('b', frame(0, 2))
-    j.offer('b', frame(0, 2))
+    j.offer('b', frame(0, 2, value=1.0))
     assert j.refused['duplicate'] == 2
     j.offer('a', frame(1))  # the join goes on
     assert len(j.offer('b', frame(1, 2))) == 1
@@ -119,7 +120,7 @@ def test_resync_follows_a_restarted_producer() -> None:
         j.offer('a', frame(k))
         j.offer('b', frame(k, 2))
     assert j.next_first_sample == 200
-    j.offer('a', frame(19))                 # a late frame is still refused
+    j.offer('a', frame(19, value=1.0))      # a late frame is still refused
     assert j.refused['duplicate'] + j.refused['stale'] == 1
     j.offer('a', frame(18))
     assert j.refused['stale'] == 1
@@ -201,3 +202,36 @@ def test_pace_monitor() -> None:
     assert not pace.arrived(6 * N, t - 0.9e-3)  # a burst
     assert not pace.arrived(8 * N, t + 5e-3)    # a gap
 
+
+def test_pace_monitor_ignores_a_resent_frame() -> None:
+    from avc_common.join import PaceMonitor
+    pace = PaceMonitor(N, FS, run=3)
+    got = [pace.arrived(k * N, k * 1e-3) for k in range(4)]
+    assert pace.arrived(3 * N, 3.1e-3)           # frame 3 again: still paced
+    assert pace.arrived(4 * N, 4e-3)             # and the next one continues the run
+    assert got == [False, False, False, True]
+
+
+def test_a_resent_frame_is_dropped_as_a_repeat_not_refused() -> None:
+    # the bridge re-sends a handshake frame until its drive comes: a consumer that got the
+    # first send must join it once, and count the re-send as a repeat, not as a fault
+    j = make()
+    j.offer('a', frame(0, value=1.0))
+    assert j.offer('a', frame(0, value=1.0)) == []            # held: a repeat
+    assert len(j.offer('b', frame(0, 2))) == 1
+    assert j.offer('a', frame(0, value=1.0)) == []            # already joined: a repeat
+    assert j.offer('b', frame(0, 2)) == []
+    assert j.repeats == 3 and j.refused_total == 0 and j.joined == 1
+    assert j.status()['repeats'] == 3
+    assert j.offer('a', frame(0, value=2.0)) == []            # other samples: a fault
+    assert j.refused['duplicate'] == 1
+    j.offer('a', frame(1))
+    assert len(j.offer('b', frame(1, 2))) == 1                 # the stream goes on
+
+
+def test_a_repeat_in_a_free_running_join_neither_evicts_nor_resyncs() -> None:
+    j = make(resync=True)
+    for _ in range(20):
+        j.offer('a', frame(0, value=1.0))
+    assert len(j.offer('b', frame(0, 2))) == 1
+    assert j.repeats == 19 and j.refused_total == 0 and j.resyncs == 0
