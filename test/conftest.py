@@ -37,11 +37,24 @@ from avc_bringup.isolation import (  # shared with avc_bringup.faults (fault ben
 DEFAULT_TIMEOUT_S = 120
 
 
+#: The test files that start node processes (graphs, rigs, fault injection): marked
+#: ``multiprocess``, what ``./avc test --stress N`` runs N times (avc_bringup.testing).
+MULTIPROCESS_FILES = frozenset({
+    'test_bags_ros.py', 'test_fault_netns.py', 'test_fault_restart.py', 'test_faults.py',
+    'test_free_running_controller.py', 'test_graph_fir.py', 'test_graph_gearbox.py',
+    'test_graph_isolation.py', 'test_graph_launcher.py', 'test_graph_nodes.py',
+    'test_graph_plant.py', 'test_graph_recorder.py', 'test_hardware_loopback.py',
+    'test_hardware_portaudio.py'})
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Bound every test in time (pytest-timeout) unless it sets its own timeout."""
+    """Bound every test in time (pytest-timeout) unless it sets its own timeout; mark the
+    tests of MULTIPROCESS_FILES ``multiprocess``."""
     for item in items:
         if item.get_closest_marker('timeout') is None:
             item.add_marker(pytest.mark.timeout(DEFAULT_TIMEOUT_S))
+        if item.path.name in MULTIPROCESS_FILES:
+            item.add_marker(pytest.mark.multiprocess)
 
 
 def write_params(path: Path, values: dict | None = None, **more: object) -> Path:
