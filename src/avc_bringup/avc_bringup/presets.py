@@ -236,7 +236,8 @@ def gearbox_run_config(*, orders: str | tuple[int, ...] = 'auto',
     * W: the Newton step (anc_controller.newton), mu_w = GEARBOX_NEWTON_MU of the frame's
       regularised least-squares step, effort weight GEARBOX_NEWTON_REG; L_w = L_q = 1; frames of
       N = 300 samples (the same attenuation as 150, and half the graph's per-frame hops: the
-      lock-step graph runs at 3.1x real time instead of 2.65x);
+      lock-step graph ran at 3.1x real time instead of 2.65x when measured; 2.0-2.5x on
+      another day of this virtual machine, README);
     * S_hat: L_s = 256 taps (128 truncate the lightly damped low-order response: 1.7 dB of
       error at f_m, SPEC §8), 1 s pre-identification with a constant 100 N^2 probe and
       mu_s = 0.2 (10 N^2 leaves the orders above 3.5 kHz, in the anti-alias roll-off, 0-6 dB

@@ -51,7 +51,8 @@ def lines_of(bag: BagData, run: Any) -> tuple[float | None, list[int], str]:
         if run.speed_steps:  # the spectra are taken after the last step: its mesh frequency
             rpm0 = float(run.plant_options.get('rpm'))
             f_m *= float(max(run.speed_steps)[1]) / rpm0
-        return f_m, [1, 2, 3], 'mesh'
+        orders = [int(h) for h in run.plant_options.get('harmonics') or (1, 2, 3)]
+        return f_m, [h for h in orders if h * f_m < run.fs / 2], 'mesh'
     except Exception:  # a plant without a mesh frequency: nothing marked
         return None, [], ''
 
@@ -141,11 +142,15 @@ def make_report(bag_path: str | Path, out: str | Path | None = None) -> Path:
     f0, orders, label = lines_of(bag, run)
     # second half of the run, or from the last speed step when that is later (one mesh
     # frequency in the window)
-    start = len(e) // 2
+    start = settled = len(e) // 2
     if run is not None and run.speed_steps:
-        start = max(start, run.preid_samples + round(max(run.speed_steps)[0] * run.fs))
+        step = run.preid_samples + round(max(run.speed_steps)[0] * run.fs)
+        settled = step + round(1.0 * run.fs)  # after the step's transient, if 0.5 s remain
+        start = max(start, settled if len(e) - settled >= round(0.5 * run.fs) else step)
     half = slice(min(start, len(e) - 256), None)
-    span = 'second half of the run' if start == len(e) // 2 else 'after the last speed step'
+    span = ('second half of the run' if start == len(e) // 2 else
+            'from 1 s after the last speed step' if start == settled else
+            'after the last speed step')
     nper = min(4096, max(256, len(e[half]) // 4))
     fig, ax = plt.subplots(figsize=(9, 4))
     f, p_e = welch(e[half, 0], fs=fs, nperseg=min(nper, len(e[half])))
@@ -158,7 +163,8 @@ def make_report(bag_path: str | Path, out: str | Path | None = None) -> Path:
             ax.axvline(h * f0, color='C3', ls=':', lw=0.8)
             ax.text(h * f0, ax.get_ylim()[1], f'{h}x', color='C3', fontsize=7, va='top')
     ax.set_xlabel('frequency [Hz]')
-    ax.set_ylabel('PSD [unit²/Hz]')
+    unit = 'unit' if run is None or run.plant == 'fir-benchmark' else '(m/s²)'
+    ax.set_ylabel(f'PSD, first error sensor [{unit}²/Hz]')
     ax.set_title(f'Welch spectra, {span} ({label} lines marked)' if label
                  else f'Welch spectra, {span}')
     ax.legend()
