@@ -106,8 +106,8 @@ class ControllerConfig:
         'allows instead of winding W up against the drive limit; 0: off', lo=0.0, hi=1e12)
     order_guard: float = param(
         0.0, "w_step='newton': an order (Newton block) whose line in the error stands this many "
-        'times (power) above its level without control is reset to W = 0 and held for 1, 2, '
-        '4, ... frames (anc_controller.order_guard): an order the model cannot control is '
+        'times (power) above its level without control is reset to W = 0 and held for 1, 4, '
+        '16, ... frames (anc_controller.order_guard): an order the model cannot control is '
         'switched off alone; 0: off', lo=0.0, hi=1e6)
     order_guard_hold: int = param(64, 'longest hold of a tripped order [frames]', lo=1,
                                   hi=1_000_000)

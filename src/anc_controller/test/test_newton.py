@@ -7,6 +7,7 @@ import pytest
 
 from anc_controller.fxlms import AdaptiveController, ControllerConfig
 from anc_controller.newton import newton_direction
+from avc_common.fir import TapDelayLine, fir_apply
 
 
 def _problem(rng: np.random.Generator, m: int = 200, k: int = 2, j: int = 2, i: int = 4):
@@ -87,17 +88,13 @@ def _loop(fast: bool, w_step: str, frames: int = 12, n: int = 64) -> tuple[np.nd
     x_all = np.stack([np.cos(0.4 * t), np.sin(0.4 * t), np.cos(1.1 * t), np.sin(1.1 * t)], 1)
     d_all = np.stack([np.sin(0.4 * t + 1) + 0.3 * np.cos(1.1 * t),
                       0.5 * np.cos(0.4 * t) - np.sin(1.1 * t + 2)], 1)
-    u_hist = np.zeros((8, 2))
+    plant = TapDelayLine(2, 8)  # the true path S acting on the drive
     e_all = np.zeros_like(d_all)
     for f in range(frames):
         sl = slice(f * n, (f + 1) * n)
         out = ctl.control(x_all[sl])
         y = out.y
-        e = d_all[sl].copy()
-        for m in range(n):
-            u_hist = np.roll(u_hist, 1, axis=0)
-            u_hist[0] = y[m]
-            e[m] += np.einsum('kjl,lj->k', s, u_hist)
+        e = d_all[sl] + fir_apply(plant.push(y), s)
         ctl.update(e, e, e)
         e_all[sl] = e
     last = slice((frames - 2) * n, frames * n)

@@ -8,6 +8,7 @@ import pytest
 
 from anc_controller.fxlms import AdaptiveController, ControllerConfig
 from anc_controller.order_guard import OrderGuard
+from avc_common.fir import TapDelayLine, fir_apply
 
 W1, W2 = 0.4, 1.1  # the two orders [rad/sample]
 N = 64  # frame
@@ -93,16 +94,12 @@ def _loop(fast: bool, guard: float, frames: int = 60) -> tuple[AdaptiveControlle
     x_all = np.stack([np.cos(W1 * t), np.sin(W1 * t), np.cos(W2 * t), np.sin(W2 * t)], 1)
     d_all = np.stack([np.sin(W1 * t + 1) + 0.3 * np.cos(W2 * t),
                       0.5 * np.cos(W1 * t) - np.sin(W2 * t + 2)], 1)
-    u_hist = np.zeros((8, 2))
+    plant = TapDelayLine(2, 8)  # the true path S acting on the drive
     e_all = np.zeros_like(d_all)
     for f in range(frames):
         sl = slice(f * N, (f + 1) * N)
         y = ctl.control(x_all[sl]).y
-        e = d_all[sl].copy()
-        for m in range(N):
-            u_hist = np.roll(u_hist, 1, axis=0)
-            u_hist[0] = y[m]
-            e[m] += np.einsum('kjl,lj->k', s, u_hist)
+        e = d_all[sl] + fir_apply(plant.push(y), s)
         ctl.update(e, e, e)
         e_all[sl] = e
     return ctl, x_all, e_all
