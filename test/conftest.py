@@ -44,7 +44,7 @@ MULTIPROCESS_FILES = frozenset({
     'test_free_running_controller.py', 'test_graph_fir.py', 'test_graph_gearbox.py',
     'test_graph_isolation.py', 'test_graph_launcher.py', 'test_graph_nodes.py',
     'test_graph_plant.py', 'test_graph_recorder.py', 'test_hardware_loopback.py',
-    'test_hardware_portaudio.py'})
+    'test_hardware_gearbox.py', 'test_hardware_portaudio.py'})
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

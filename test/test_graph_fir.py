@@ -103,5 +103,9 @@ def test_fir_benchmark_graph_uses_the_pipeline_defaults() -> None:
         apply_overrides(load_graph('plant-only'), runs=['seed=1'])
     with pytest.raises(GraphError, match=r"unknown field\(s\) \['bogus'\]"):
         apply_overrides(load_graph('fir-benchmark'), runs=['bogus=1'])
-    with pytest.raises(GraphError, match='whole number of frames'):
-        apply_overrides(load_graph('fir-benchmark'), runs=['frame=3'], duration=0.5)
+    # a duration that is not whole frames is rounded up (and said), as the demo does
+    graph = load_graph('fir-benchmark')
+    apply_overrides(graph, runs=['frame=3'], duration=0.5)
+    assert graph.node('plant').parameters['duration_s'] == pytest.approx(1667 * 3 / 10_000)
+    with pytest.raises(GraphError, match='--duration must be > 0 s'):
+        apply_overrides(load_graph('fir-benchmark'), duration=-1.0)

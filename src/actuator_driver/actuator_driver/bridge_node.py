@@ -54,6 +54,7 @@ from avc_common.config import ConfigError, param
 from avc_common.frames import encode_frame, stamp
 from avc_common.node_base import AvcNode, PlantSidePeerCounts, plant_side_peers, run_node
 from avc_common.qos import CLOCK, LOCKSTEP, LOCKSTEP_PUB
+from avc_common.run_tail import SUMMARY_WINDOW_S, RunTail, plant_facts
 from avc_interfaces.msg import SignalFrame
 
 #: Node parameters passed to the loopback's FIR benchmark core (as the plant node's).
@@ -171,6 +172,7 @@ class BridgeNode(AvcNode):
         except BackendError as err:
             raise ConfigError(str(err)) from None
         self.num_frames = round(cfg.duration_s * self.fs / self.n) if cfg.duration_s else 0
+        self.run_tail = RunTail(k, round(SUMMARY_WINDOW_S * self.fs))
         self.declare_monitors('error_power_db', 'attenuation_db', 'missed_frames')
         self.pub_ref = self.create_publisher(SignalFrame, 'plant/reference', LOCKSTEP_PUB)
         self.pub_err = self.create_publisher(SignalFrame, 'plant/error', LOCKSTEP_PUB)
@@ -208,6 +210,11 @@ class BridgeNode(AvcNode):
             f' (error), outputs {list(channels.drive_outputs)}, current gain '
             f'{gma.current_gain:.2f} N/A, ' + (f'{self.num_frames} frames' if self.num_frames
                                                else 'until stopped'))
+
+    def run_facts(self) -> dict[str, Any]:
+        """The run summary's facts: the loopback plant's mesh frequency and controlled orders
+        (a gearbox); none for a device."""
+        return plant_facts(getattr(self.backend, 'plant', None))
 
     def _make_plant(self) -> Any:
         from gear_plant_sim.factory import make_plant
@@ -340,6 +347,7 @@ class BridgeNode(AvcNode):
             pub.publish(msg)
         if self.frame < self.cfg.warmup_frames:  # kept for the handshake's re-sends
             self._sent = sent
+        self.run_tail.push(e, frame.disturbance)
         self.frame += 1
         self.counters['frames'] += 1
         self.pub_clock.publish(Clock(clock=stamp(self.frame * self.n, self.fs)))

@@ -71,6 +71,10 @@ class ControllerConfig:
     taps_w: int = param(32, 'length L_w of each control filter W_ji [taps]', lo=1, hi=4096,
                         read_only=True)
     taps_q: int = param(32, 'length L_q of each filter Q_ki [taps]', lo=1, hi=4096, read_only=True)
+    s_hat_delay: int = param(0, 'samples of I/O delay before S_hat: the model of the secondary '
+                             'path is z^-D S_hat(z) (= the identifier\'s s_hat_delay; set by the '
+                             'launcher for a rig from its backend\'s buffering)', lo=0,
+                             hi=10**6, read_only=True)
     mu_w: float = param(0.01, 'step size mu_w of W (Eq. 13)', lo=0.0, hi=10.0)
     mu_q: float = param(0.5, 'step size mu_q of Q (normalised by the reference power when '
                         'normalize_q)', lo=0.0, hi=10.0)
@@ -150,6 +154,13 @@ class ControllerConfig:
                                     'reset', lo=0.0, hi=1.0, read_only=True)
     watchdog_mu_floor: float = param(0.125, 'the backed-off W step never falls below this '
                                      'fraction of mu_w', lo=0.0, hi=1.0, read_only=True)
+    delay_compensation: bool = param(False, 'W adapts on the error its present value would make, '
+                                     'e_w - S_hat * y + W * x\' (the modified FxLMS of '
+                                     'Bjarnason, 1995), instead of e_w: the delay of the '
+                                     'secondary path (a rig\'s I/O delay, s_hat_delay) leaves '
+                                     'the adaptation loop, whose stable step is then that of a '
+                                     'loop without it. Needs q_control (method modified); set '
+                                     'by the launcher for a rig', read_only=True)
     adapt_after: int = param(0, 'samples before W adapts (offline pre-identification time)', lo=0,
                              hi=10**9, read_only=True)
     gain_track: bool = param(False, 'track a common gain rho of the secondary path relative to '
@@ -572,10 +583,15 @@ class AdaptiveController:
         self.config = validate(config)
         kernels.coerce_scalars(self.config)  # ints in float fields -> floats (kernel types)
         self.i, self.j, self.k = num_references, num_actuators, num_errors
-        self.taps_s = s_hat_taps
+        # The model z^-D S_hat(z) is filtered as one FIR of D + L_s taps whose first D are zero
+        # (D = s_hat_delay): the lines below are that long, control() pads the estimate.
+        self._delay = int(config.s_hat_delay)
+        self.taps_s = s_hat_taps + self._delay
+        self._s_in_shape = (self.k, self.j, s_hat_taps)
+        self._s_pad = np.zeros((self.k, self.j, self.taps_s)) if self._delay else None
         self.fixed_s_hat = None if fixed_s_hat is None else np.asarray(fixed_s_hat, dtype=float)
-        if self.fixed_s_hat is not None and self.fixed_s_hat.shape != (self.k, self.j, self.taps_s):
-            raise ValueError(f'fixed_s_hat must have shape {(self.k, self.j, self.taps_s)}, '
+        if self.fixed_s_hat is not None and self.fixed_s_hat.shape != self._s_in_shape:
+            raise ValueError(f'fixed_s_hat must have shape {self._s_in_shape}, '
                              f'got {self.fixed_s_hat.shape}')
         self.use_q = bool(config.method == 'modified')
         self._newton = config.w_step == 'newton'
@@ -599,25 +615,25 @@ class AdaptiveController:
         self.q = np.zeros((self.k, self.i, config.taps_q))  # (K, I, L_q)
         self._w2 = self.w.reshape(self.j, -1)  # views in the (row, channel x tap) layout of
         self._q2 = self.q.reshape(self.k, -1)  # the regressor windows, for single matmuls
-        self._taps_x = max(config.taps_w, config.taps_q, s_hat_taps)
+        self._taps_x = max(config.taps_w, config.taps_q, self.taps_s)
         self._x_line = TapDelayLine(self.i, self._taps_x)
         # Filtered references, channels in (k, j, i) order so that the W gradient of a frame,
         # sum_n sum_k xf[k,j,i](n - l) eps_k(n), is one product e (N K) @ xf (N K, J I L_w).
         self._xf_line = TapDelayLine(self.k * self.j * self.i, config.taps_w)
         self._q_r = np.zeros((self.i * config.taps_q,) * 2)  # LS Q: weighted sum x x^T
         self._q_c = np.zeros((self.i * config.taps_q, self.k))  # ... and sum x t^T
-        self._y_line = TapDelayLine(self.j, s_hat_taps)  # y_j(n - l), for S_hat * y in q
+        self._y_line = TapDelayLine(self.j, self.taps_s)  # y_j(n - l), for S_hat * y in q
         self._x_win: np.ndarray | None = None
         self.samples = 0
         self.fast = kernels.ENABLED if fast is None else fast
         # Kernel form: the x, y and filtered-x lines (avc_common.kernels "ext" layout).
         self._xe = np.zeros((self.i, self._taps_x - 1))
-        self._ye = np.zeros((self.j, s_hat_taps - 1))
+        self._ye = np.zeros((self.j, self.taps_s - 1))
         self._fe = np.zeros((self.k * self.j * self.i, config.taps_w - 1))
         self._rows_all = np.ones(self.j, dtype=bool)
         self._line_n = 0  # frame length the lines are sized for (y, q: these shapes)
         self._y_shape, self._q_shape = (0, self.j), (0, self.k)
-        self._s_shape = (self.k, self.j, s_hat_taps)
+        self._s_shape = (self.k, self.j, self.taps_s)
         self._decentralized = bool(config.decentralized)
         self._q_control = bool(config.q_control)
         self._modified = config.method == 'modified'
@@ -638,6 +654,10 @@ class AdaptiveController:
                                             config.gain_track_memory, config.q_reg,
                                             config.gain_track_info, config.gain_track_t,
                                             config.gain_track_band)
+        self._compensate = bool(config.delay_compensation)
+        if self._compensate and not (self.use_q and config.q_control):
+            raise ValueError('delay_compensation needs the modified method with q_control (its y '
+                             'line gives S_hat * y)')
         self._fall: GainFallEstimator | None = None
         self._fall_hold_until = 0  # no fall acted on before this sample (after a rise)
         if config.gain_fall:
@@ -697,12 +717,14 @@ class AdaptiveController:
             s_hat = self.fixed_s_hat
             if s_hat is None:
                 raise ValueError('control() needs s_hat: no fixed_s_hat was given')
+        if self._s_pad is not None:
+            s_hat = self._padded(s_hat)
         if self.fast:
             s_hat = kernels.as_input(s_hat)
             out = self._control_fast(kernels.as_input(x), s_hat)
             if self._newton and self.config.newton_force_limit:
                 self._y_peak = float(np.max(np.abs(out.y), initial=0.0))
-            if self._tracker is not None:
+            if self._tracker is not None or self._compensate:
                 # S_hat * y now: the caller may update its S_hat before update() (in place)
                 self._s_y = kernels.fir_lines(s_hat, self._ye, len(x)).T
             return out
@@ -718,7 +740,7 @@ class AdaptiveController:
                 # the primary path (d = P * x), which does not move when W adapts.
                 s_y = fir_apply(self._y_line.push(y), s_hat)
                 q = q + s_y
-                if self._tracker is not None:
+                if self._tracker is not None or self._compensate:
                     self._s_y = s_y
         else:
             q = np.zeros((n, self.k))
@@ -728,6 +750,15 @@ class AdaptiveController:
         if self._newton and cfg.newton_force_limit:
             self._y_peak = float(np.max(np.abs(y), initial=0.0))
         return ControlOutput(y=y, q=q)
+
+    def _padded(self, s_hat: np.ndarray) -> np.ndarray:
+        """The (K, J, L_s) estimate as the (K, J, D + L_s) model z^-D S_hat (first D taps 0)."""
+        s_hat = np.asarray(s_hat, dtype=float)
+        if s_hat.shape != self._s_in_shape:
+            raise ValueError(f'control() needs s_hat {self._s_in_shape}, got {s_hat.shape}')
+        pad = self._s_pad
+        pad[:, :, self._delay:] = s_hat
+        return pad
 
     def update(self, e: np.ndarray, e_w: np.ndarray, e_s: np.ndarray) -> None:
         """Adapt W (and Q) with the errors of the frame last passed to :meth:`control`.
@@ -747,6 +778,8 @@ class AdaptiveController:
         if self._meter is not None:
             self._steady_response(self._xf_line.window())
         eps = e_w if cfg.method == 'modified' else e
+        if self._compensate:
+            eps = self._compensated(e_w, self._xf_line.window())
         zero = self._blocks_zero()  # before any reset: the W that made this frame
         rows = self._supervise(e, e_w, e_s) if self.gated else None
         gfire = self._guard_frame(start, e_w) if self.guarded else False
@@ -763,7 +796,7 @@ class AdaptiveController:
             self._w_was_reset()
         if (self._newton and start + n > cfg.adapt_after and (rows is None or rows.all())
                 and not gfire):
-            self._newton_step(xf2, eps, self._x_win[first:, :, 0], zero)
+            self._newton_step(xf2, eps, self._x_win[first:, :, 0], zero, e_w[first:])
         elif start + n > cfg.adapt_after and (rows is None or rows.any()) and not gfire:
             grad = eps.reshape(1, -1) @ xf2  # sum_n sum_k eps_k(n) xf[k,j,i](n - l)
             if self._w_mask is not None:
@@ -825,11 +858,19 @@ class AdaptiveController:
         if self.order_guard is not None:
             self.order_guard.reset()
 
+    def _compensated(self, e_w: np.ndarray, xf_win: np.ndarray) -> np.ndarray:
+        """The error of the present W (delay_compensation): e_w - S_hat * y + W * x', with
+        x' the frame's (N, K J I, L_w) filtered-reference window."""
+        n = len(e_w)
+        w_xf = xf_win.reshape(n * self.k, -1) @ self._w2.reshape(-1)
+        return e_w - self._s_y + w_xf.reshape(n, self.k)
+
     def _newton_step(self, xf2: np.ndarray, eps: np.ndarray, x: np.ndarray,
-                     zero: np.ndarray | None) -> None:
+                     zero: np.ndarray | None, e_obs: np.ndarray) -> None:
         """W <- W - mu dW with the Newton direction of the frame (anc_controller.newton):
-        xf2 (m K, J I L_w) the filtered-reference rows, eps (m, K), x (m, I) the references,
-        zero the blocks whose W made this frame without control (order guard)."""
+        xf2 (m K, J I L_w) the filtered-reference rows, eps (m, K) the error W adapts on,
+        x (m, I) the references, zero the blocks whose W made this frame without control and
+        e_obs (m, K) the error measured (order guard)."""
         cfg = self.config
         if cfg.newton_force_limit:
             if self._y_peak > cfg.newton_force_limit:
@@ -842,7 +883,7 @@ class AdaptiveController:
         if step is not None:
             self._w2 -= self._mu_w() * step
         if self.order_guard is not None and zero is not None:
-            off = self.order_guard.observe(x, eps, zero, self.samples)
+            off = self.order_guard.observe(x, e_obs, zero, self.samples)
             if off.any():
                 cols = np.repeat(off, cfg.newton_block)[:self.i]
                 self.w[:, cols, :] = 0.0
@@ -1011,16 +1052,19 @@ class AdaptiveController:
         guarded = self.guarded
         if self._meter is not None:
             self._steady_response(_line_window(self._fe, cfg.taps_w, n))
+        eps = e_w if self._modified else e
+        if self._compensate:
+            eps = self._compensated(e_w, _line_window(self._fe, cfg.taps_w, n))
         newton = self._newton and start + n > cfg.adapt_after
         if newton:  # the frame's windows before the kernel moves the lines on
             xf2 = _line_window(self._fe, cfg.taps_w, n)[first:].reshape((n - first) * self.k, -1)
             x_now = _line_window(self._xe, 1, n)[first:, :, 0].copy()
             zero = self._blocks_zero()  # before the kernel's resets: the W of this frame
         fires, starts, gfire = kernels.controller_update(
-            e, e_w, e_s, self.gated, sup._state, sup._flags,
+            e, e_w, e_s, eps, self.gated, sup._state, sup._flags,
             (1.0 - 1.0 / sup.tau) ** n if self.gated else 1.0, sup.ratio,
             sup.watchdog_factor, self._decentralized, self.w, self._fe,
-            start + n > cfg.adapt_after, first, self._modified, self._mu_w(), cfg.normalized,
+            start + n > cfg.adapt_after, first, self._mu_w(), cfg.normalized,
             cfg.norm_eps, leak_w, self._q_kind, self.q, self._q_r, self._q_c, self._xe,
             (1.0 - 1.0 / cfg.q_memory) ** n, cfg.q_reg, cfg.mu_q, cfg.normalize_q, leak_q,
             guarded, self._guard, (1.0 - 1.0 / cfg.watchdog_tau) ** n if guarded else 1.0,
@@ -1031,7 +1075,7 @@ class AdaptiveController:
         if self.gated and sup.any_fired:
             self._w_was_reset()
         if newton and not gfire and (not self.gated or sup._flags[0, 0]):
-            self._newton_step(xf2, (e_w if self._modified else e)[first:], x_now, zero)
+            self._newton_step(xf2, eps[first:], x_now, zero, e_w[first:])
         self._guard_fired = gfire
         if gfire:
             self._backoff()

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from avc_bringup import metrics
+from avc_bringup.graph_params import whole_frames
 from avc_bringup.pipeline import METHODS, PLANTS, RunConfig, run
 from avc_bringup.simulate import fmt_db, format_table
 
@@ -74,17 +75,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--timeout', type=float, default=600.0,
                    help='wall-clock limit of the graph run [s]')
     return p
-
-
-def whole_frames(cfg: RunConfig) -> RunConfig:
-    """``cfg`` with duration_s rounded up so that pre-identification + control is whole
-    frames (the graph runs whole frames only)."""
-    import dataclasses
-    total = cfg.preid_samples + cfg.control_samples
-    frames = -(-total // cfg.frame)
-    ctl = frames * cfg.frame - cfg.preid_samples
-    return dataclasses.replace(cfg, duration_s=ctl / cfg.fs) if ctl != cfg.control_samples \
-        else cfg
 
 
 def make_config(args: argparse.Namespace) -> RunConfig:

@@ -82,6 +82,16 @@ def total_samples(run: RunConfig) -> int:
     return run.preid_samples + run.control_samples
 
 
+def whole_frames(run: RunConfig) -> RunConfig:
+    """``run`` with duration_s rounded up so that pre-identification + control is whole
+    frames (the graph runs whole frames only)."""
+    total = run.preid_samples + run.control_samples
+    frames = -(-total // run.frame)
+    ctl = frames * run.frame - run.preid_samples
+    return dataclasses.replace(run, duration_s=ctl / run.fs) if ctl != run.control_samples \
+        else run
+
+
 def check_run(run: RunConfig) -> None:
     """Raise GraphParamsError if the graph cannot run ``run`` frame for frame like the pipeline.
 
@@ -95,6 +105,11 @@ def check_run(run: RunConfig) -> None:
     if run.speed_steps and run.plant != 'gearbox':
         raise GraphParamsError(f'speed_steps need a plant with a shaft speed (gearbox), not '
                                f'{run.plant!r}')
+    if run.io_delay_frames:
+        raise GraphParamsError(
+            f'io_delay_frames = {run.io_delay_frames}: the lock-step plant node applies the drive '
+            'of frame k during frame k; an I/O delay is a rig\'s (--plant hardware: the '
+            'controller and identifier model its backend\'s buffering)')
     total = total_samples(run)
     if total % run.frame:
         raise GraphParamsError(
@@ -194,6 +209,5 @@ def graph_for_run(run: RunConfig, extra_subscribers: int = 0, graph: str | None 
     return g
 
 
-__all__ = ['GraphParamsError', 'check_run', 'fixed_s_hat_text', 'graph_for_run',
-           'launcher_sets', 'node_parameters', 'plant_options', 'speed_steps_text',
-           'total_samples']
+__all__ = ['GraphParamsError', 'check_run', 'fixed_s_hat_text', 'graph_for_run', 'launcher_sets',
+           'node_parameters', 'plant_options', 'speed_steps_text', 'total_samples', 'whole_frames']

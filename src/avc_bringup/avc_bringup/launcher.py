@@ -51,6 +51,8 @@ from typing import Any, Self
 
 import yaml
 
+from avc_common.run_tail import SUMMARY_ENV
+
 PACKAGE = 'avc_bringup'
 NODE_KEYS = {'name', 'package', 'executable', 'params', 'parameters', 'namespace', 'remap',
              'ends_run', 'args', 'cpus'}
@@ -259,13 +261,19 @@ def apply_run_config(graph: Graph, runs: Iterable[str] = (),
             raise GraphError(f'graph {graph.name!r} has no run_config: --run cannot be used')
         return
     from avc_bringup.graph_params import node_parameters
-    run = run_config_of(graph, runs, duration)
+    run = run_config_of(graph, runs, duration or None)
+    if duration and abs(run.duration_s - duration) > 1e-12:
+        say(f'--duration {duration:g} s rounded up to {run.duration_s:g} s (pre-identification '
+            f'+ control in whole frames of {run.frame} samples)')
     try:
         params = node_parameters(run)
     except (TypeError, ValueError) as err:
         raise GraphError(f'run_config: {err}') from None
     for node, values in params.items():
         graph.node(node).parameters.update(values)
+    if duration == 0:  # until stopped: the run-ending nodes never end it
+        for spec in graph.run_enders:
+            spec.parameters['duration_s'] = 0.0
     graph.run_config = None
 
 
@@ -281,6 +289,8 @@ def run_config_of(graph: Graph, runs: Sequence[str] = (), duration: float | None
         key, value = _parse_assignment(item, '--run')
         fields[key] = value
     if duration is not None:
+        if not duration > 0:
+            raise GraphError(f'--duration must be > 0 s (or 0: until stopped), got {duration:g}')
         fields['duration_s'] = float(duration)
     for name in ('harmonics', 'speed_steps'):
         if isinstance(fields.get(name), list):
@@ -292,8 +302,11 @@ def run_config_of(graph: Graph, runs: Sequence[str] = (), duration: float | None
     unknown = sorted(set(fields) - known)
     if unknown:
         raise GraphError(f'run_config: unknown field(s) {unknown}; known: {sorted(known)}')
+    from avc_bringup.graph_params import whole_frames
     try:
-        return RUN_PRESETS[preset](**fields) if preset else RunConfig(**fields)
+        run = RUN_PRESETS[preset](**fields) if preset else RunConfig(**fields)
+        run.validate()
+        return whole_frames(run)
     except (TypeError, ValueError) as err:
         raise GraphError(f'run_config: {err}') from None
 
@@ -330,6 +343,85 @@ def swap_plant(graph: Graph, plant: str = 'sim', backend: str | None = None) -> 
         node.parameters['watchdog_timeout_s'] = HARDWARE_WATCHDOG_S
     spec.parameters['reference_subscribers'] = (
         int(spec.parameters.get('reference_subscribers', 1)) + len(drivers))
+
+
+def effective_parameters(spec: NodeSpec) -> dict[str, Any]:
+    """The parameters a node will start with: its params files in order (the ``/**`` section
+    and the node's own, by name), then its inline parameters (which win, as on the command
+    line). Unreadable files contribute nothing (the node itself reports them)."""
+    out: dict[str, Any] = {}
+    for path in spec.params:
+        try:
+            doc = yaml.safe_load(Path(path).read_text()) or {}
+        except (OSError, yaml.YAMLError):
+            continue
+        if not isinstance(doc, dict):
+            continue
+        for key, section in doc.items():
+            if (key == '/**' or str(key).rstrip('/').rsplit('/', 1)[-1] == spec.name) and \
+                    isinstance(section, dict):
+                out.update(section.get('ros__parameters') or {})
+    out.update(spec.parameters)
+    return out
+
+
+#: The I/J/K parameters the bridge takes from the controller (its channel map's size).
+CHANNEL_COUNTS = ('num_references', 'num_actuators', 'num_errors')
+
+
+def configure_rig(graph: Graph, explicit: Iterable[tuple[str, str]] = ()) -> None:
+    """A graph whose plant is the hardware bridge: its channel counts I/J/K are the
+    controller's, and the controller's and the identifier's model of the secondary path gets
+    the backend's buffering as a bulk delay, ``s_hat_delay`` = d N samples, d from
+    :func:`actuator_driver.backends.buffer_delay_frames` (a lower bound of the rig's I/O
+    delay; a device's converter latency on top is left to S_hat's taps; docs/HARDWARE.md).
+
+    :param explicit: (node, parameter) pairs the user set (``--set``): those are kept.
+    """
+    from actuator_driver.backends import buffer_delay_frames
+    from anc_controller.rig_delay import rig_adaptation
+    plant = next((n for n in graph.nodes if n.name == 'plant'), None)
+    if plant is None or plant.executable != 'bridge_node':
+        return
+    keep = set(explicit)
+    bridge = effective_parameters(plant)
+    controllers = [n for n in graph.nodes if n.executable == 'controller_node']
+    if controllers:
+        ctl = effective_parameters(controllers[0])
+        for name in CHANNEL_COUNTS:
+            if name in ctl and ('plant', name) not in keep:
+                plant.parameters[name] = ctl[name]
+    options = bridge.get('backend_options') or {}
+    if isinstance(options, str):
+        try:
+            options = yaml.safe_load(options) or {}
+        except yaml.YAMLError:
+            options = {}  # the bridge refuses it with its own message
+    frames = buffer_delay_frames(str(bridge.get('backend', 'loopback')),
+                                 options if isinstance(options, dict) else {})
+    frame = int(bridge.get('frame_size', 1))
+    for node in graph.nodes:
+        if node.executable == 'controller_node':
+            changes = rig_adaptation(_controller_config(node), frames, frame)
+        elif node.executable == 'identifier_node':
+            changes = {'s_hat_delay': frames * frame}
+        else:
+            continue
+        for name, value in changes.items():
+            if (node.name, name) not in keep:
+                node.parameters[name] = value
+
+
+def _controller_config(spec: NodeSpec) -> Any:
+    """The ControllerConfig a controller node will start with (its effective parameters; the
+    defaults where one is missing or malformed: the node itself refuses a bad value)."""
+    from anc_controller.fxlms import ControllerConfig
+    fields = {f.name for f in dataclasses.fields(ControllerConfig)}
+    values = {k: v for k, v in effective_parameters(spec).items() if k in fields}
+    try:
+        return ControllerConfig(**values)
+    except (TypeError, ValueError):
+        return ControllerConfig()
 
 
 #: The nodes told ``free_running: true`` when the plant side is paced by a clock.
@@ -378,6 +470,7 @@ def apply_overrides(graph: Graph, sets: Iterable[str] = (), duration: float | No
     elif list(runs):
         raise GraphError(f'graph {graph.name!r} has no run_config: --run cannot be used')
     swap_plant(graph, plant, backend)
+    explicit: set[tuple[str, str]] = set()
     for item in sets:
         key, sep, raw = item.partition('=')
         node, dot, pname = key.partition('.')
@@ -390,6 +483,8 @@ def apply_overrides(graph: Graph, sets: Iterable[str] = (), duration: float | No
         targets = graph.nodes if node == '*' else [graph.node(node)]
         for spec in targets:
             spec.parameters[pname] = value
+            explicit.add((spec.name, pname))
+    configure_rig(graph, explicit)
     if duration is not None:
         if duration < 0:
             raise GraphError(f'--duration must be >= 0 s, got {duration}')
@@ -678,7 +773,8 @@ def start_graph(description: str | Path | Mapping[str, Any] | Graph,
     child_env.update({'ROS_DOMAIN_ID': str(domain), 'ROS_LOG_DIR': str(log_dir / 'ros'),
                       'ROS_AUTOMATIC_DISCOVERY_RANGE':
                           os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST'),
-                      'PYTHONUNBUFFERED': '1', 'RCUTILS_COLORIZED_OUTPUT': '0'})
+                      'PYTHONUNBUFFERED': '1', 'RCUTILS_COLORIZED_OUTPUT': '0',
+                      SUMMARY_ENV: str(log_dir / 'summary')})
     child_env.update(env or {})
     processes: list[NodeProcess] = []
     handle = GraphHandle(graph, processes, log_dir, domain, child_env, prefixes, pin)
@@ -693,6 +789,22 @@ def start_graph(description: str | Path | Mapping[str, Any] | Graph,
         handle.stop()
         raise GraphError(f'cannot start node {spec.name!r}: {err}') from None
     return handle
+
+
+def report_run(handle: GraphHandle, node_status: int) -> int:
+    """Print the run's result from the nodes' summaries (avc_bringup.run_summary) and return
+    the launch's exit status: ``node_status`` if a node failed, else the summary's verdict."""
+    from avc_bringup import run_summary
+    names = [spec.name for spec in handle.graph.nodes]
+    controllers = [spec.name for spec in handle.graph.nodes
+                   if spec.executable == 'controller_node']
+    summary = run_summary.read_summary(handle.log_dir / 'summary', names, controllers)
+    for line in run_summary.format_summary(summary):
+        say(line)
+    status, reason = run_summary.exit_status(summary, node_status)
+    if not node_status:  # (a failed node's reason is the handle's own)
+        handle.reason = reason
+    return status
 
 
 # -- command line ------------------------------------------------------------------------------
@@ -804,6 +916,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     status = handle.result if handle.result is not None else 1
     for name, rc in handle.returncodes().items():
         say(f'  {name}: exit {rc}' + (' (killed)' if name in handle.killed else ''))
+    until_stopped = args.duration == 0 and stop_requested
+    node_status = 0 if until_stopped and status == EXIT_INTERRUPTED else status
+    if node_status != EXIT_INTERRUPTED:
+        status = report_run(handle, node_status)
     say(f'{handle.reason}; status {status} after {time.monotonic() - t0:.1f} s')
     if status not in (0, EXIT_INTERRUPTED):
         for p in handle.processes.values():

@@ -29,7 +29,9 @@ import numpy as np
 
 from actuator_driver.drive import DriveConfig, DriveCore
 from anc_controller.fxlms import AdaptiveController, ControllerConfig
+from anc_controller.rig_delay import rig_adaptation
 from avc_bringup import metrics
+from avc_common.fir import SampleDelay
 from gear_plant_sim.factory import make_plant
 from gear_plant_sim.fir_benchmark import S_EQ18, FirBenchmarkConfig, FirBenchmarkPlant
 from gear_plant_sim.plant_core import Plant
@@ -88,6 +90,12 @@ class RunConfig:
     #: (start [s], end [s], rpm at the end) linear speed ramps from the start of control, for
     #: the gearbox (GearboxPlant ``speed_ramps``): sorted, not overlapping.
     speed_ramps: tuple[tuple[float, float, float], ...] = ()
+    #: Frames d of I/O delay, as a rig's DAQ buffers add (the hardware bridge: the drive
+    #: computed from frame k acts during frame k + d): the plant applies the drive d N samples
+    #: late and the controller and identifier are adapted to it as the launcher adapts a rig's
+    #: (anc_controller.rig_delay). 0: the lock-step graph (the drive of frame k acts during
+    #: frame k).
+    io_delay_frames: int = 0
     plant_options: dict[str, Any] = field(default_factory=dict)
     #: Extra ControllerConfig / IdentifierConfig fields (override the method preset).
     controller_options: dict[str, Any] = field(default_factory=dict)
@@ -103,6 +111,8 @@ class RunConfig:
             raise ValueError(f'frame must be in [1, 10000] samples, got {self.frame}')
         if not self.duration_s > 0 or self.preid_s < 0:
             raise ValueError('duration_s must be > 0 and preid_s >= 0 [s]')
+        if not 0 <= self.io_delay_frames <= 64:
+            raise ValueError(f'io_delay_frames must be in [0, 64], got {self.io_delay_frames}')
         if self.change not in PATH_CHANGES:
             raise ValueError(f'change must be one of {", ".join(PATH_CHANGES)}, '
                              f'got {self.change!r}')
@@ -141,6 +151,11 @@ class RunConfig:
         """Samples of the control phase (the metrics cover these)."""
         return round(self.duration_s * self.fs)
 
+    @property
+    def io_delay_samples(self) -> int:
+        """Samples of I/O delay, d N."""
+        return self.io_delay_frames * self.frame
+
     def seeds(self) -> tuple[int, int]:
         """(plant seed, probe seed), derived from ``seed`` (graph and pipeline use the same)."""
         plant_seed, probe_seed = np.random.SeedSequence(self.seed).generate_state(2, np.uint64)
@@ -162,8 +177,11 @@ class RunConfig:
                                mu_w=self.mu_w, mu_q=mu_q, leak_w=self.leak_w,
                                normalized=self.normalized, decentralized=self.decentralized,
                                adapt_after=self.preid_samples, **preset)
-        return dataclasses.replace(cfg, **self.controller_options) if self.controller_options \
-            else cfg
+        if self.controller_options:
+            cfg = dataclasses.replace(cfg, **self.controller_options)
+        # a rig's I/O delay, as the launcher configures a graph swapped to the bridge
+        rig = rig_adaptation(cfg, self.io_delay_frames, self.frame)
+        return dataclasses.replace(cfg, **rig) if rig else cfg
 
     def identifier_config(self) -> IdentifierConfig:
         """The identifier's parameters for this run (method preset, then identifier_options)."""
@@ -173,7 +191,8 @@ class RunConfig:
                                probe_variance=self.probe_variance,
                                use_q=self.method in ('modified', 'modified-plain'),
                                decentralized=self.decentralized,
-                               preid_samples=self.preid_samples, seed=self.seeds()[1])
+                               preid_samples=self.preid_samples, seed=self.seeds()[1],
+                               s_hat_delay=self.io_delay_samples)
         ctl = self.controller_config()  # the identifier mirrors the controller's gate
         cfg = dataclasses.replace(cfg, gate=ctl.gate and ctl.method != 'fxlms',
                                   gate_ratio=ctl.gate_ratio, gate_tau=ctl.gate_tau,
@@ -343,6 +362,7 @@ def run(config: RunConfig, *, snapshots_s: Sequence[float] = (), progress: bool 
     snap_at = sorted((n_pre + round(t * config.fs), t) for t in snapshots_s)
     snapshots: dict[float, np.ndarray] = {}
     use_estimate = config.method != 'fxlms-true-s'
+    io_delay = SampleDelay(j, config.io_delay_samples)  # the drive as the plant applies it
     show = progress if progress is not None else (sys.stderr.isatty() and total > 50_000)
     bar = _progress_bar(frames) if show else None
     d_max = 0.0
@@ -359,7 +379,7 @@ def run(config: RunConfig, *, snapshots_s: Sequence[float] = (), progress: bool 
         v = ident.probe(m)
         out = ctl.control(x, ident.s_hat if use_estimate else None)
         u = drive.drive(out.y, v)
-        pf = plant.step(u)
+        pf = plant.step(io_delay.push(u))
         idout = ident.update(pf.error, v, out.q)
         ctl.update(pf.error, idout.e_w, idout.e_s)
         sl = slice(a, a + m)

@@ -71,6 +71,35 @@ class TapDelayLine:
         self._frame_len = n
 
 
+class SampleDelay:
+    """A C-channel signal delayed by a whole number of samples, frame by frame: push(x) returns
+    x(n - delay) for the frame's n (zeros before the start of the run).
+
+    The cores use it for a rig's I/O delay (the frames a drive spends in a DAQ's buffers): a
+    secondary-path model z^-D S_hat(z) whose S_hat is the path after those D samples.
+    """
+
+    def __init__(self, channels: int, delay: int) -> None:
+        if channels < 1 or delay < 0:
+            raise ValueError(f'SampleDelay needs channels >= 1 and delay >= 0, got {channels}, '
+                             f'{delay}')
+        self.channels, self.delay = channels, delay
+        self._buf = np.zeros((delay, channels))
+
+    def push(self, frame: np.ndarray) -> np.ndarray:
+        """The (N, C) frame delayed: a new contiguous array (the input itself for delay 0)."""
+        if not self.delay:
+            return frame
+        joined = np.concatenate((self._buf, frame))
+        n = len(frame)
+        self._buf = joined[n:].copy()
+        return np.ascontiguousarray(joined[:n])
+
+    def clear(self) -> None:
+        """Forget the history: the next frame starts from zeros, as the first one did."""
+        self._buf[...] = 0.0
+
+
 def fir_apply(window: np.ndarray, h: np.ndarray) -> np.ndarray:
     """Apply the FIR bank h (M, C, taps) to an (N, C, taps) window: out[n, m] = sum_cl h x.
 

@@ -92,8 +92,8 @@ def warm_up() -> None:
     control_frame(x, s3, s3, s3, xe, xe.copy(), xe.copy(), True, True, f((n, 1)), f((n, 1)))
     scale_probe(x, 1.0, 1.0, 0, f((n, 1)))
     scale_probe(x, 1.0, f(1), 0, f((n, 1)))
-    controller_update(x, x, x, True, f((4, 1)), b3.copy(), 0.5, 0.0, 0.0, False, s3.copy(),
-                      xe.copy(), True, 0, True, 0.0, False, 1e-6, 1.0, 1, s3.copy(), f((2, 2)),
+    controller_update(x, x, x, x, True, f((4, 1)), b3.copy(), 0.5, 0.0, 0.0, False, s3.copy(),
+                      xe.copy(), True, 0, 0.0, False, 1e-6, 1.0, 1, s3.copy(), f((2, 2)),
                       f((2, 1)), xe, 1.0, 0.0, 0.0, True, 1.0, True, f(4), 0.5, 0.9, 3.0, 3.0,
                       True)
     identify_frame(x, x, x, s3.copy(), xe.copy(), True, f((n, 1)), f((n, 1)), True, f((4, 1)),
@@ -640,10 +640,11 @@ def update_s_hat(s_hat: np.ndarray, ve: np.ndarray, e_s: np.ndarray, diagonal: b
 
 
 @_jit
-def controller_update(e: np.ndarray, e_w: np.ndarray, e_s: np.ndarray, gated: bool,
+def controller_update(e: np.ndarray, e_w: np.ndarray, e_s: np.ndarray, eps: np.ndarray,
+                      gated: bool,
                       state: np.ndarray, flags: np.ndarray, gate_decay: float, ratio: float,
                       watchdog_factor: float, decentralized: bool, w: np.ndarray,
-                      fe: np.ndarray, adapt: bool, first: int, modified: bool, mu_w: float,
+                      fe: np.ndarray, adapt: bool, first: int, mu_w: float,
                       normalized: bool, norm_eps: float, leak_w: float, q_method: int,
                       qf: np.ndarray, r: np.ndarray, cq: np.ndarray, xe: np.ndarray,
                       lam: float, q_reg: float, mu_q: float, normalize_q: bool,
@@ -652,7 +653,8 @@ def controller_update(e: np.ndarray, e_w: np.ndarray, e_s: np.ndarray, gated: bo
                       guard_hold: float, lms_w: bool) -> tuple[int, int, bool]:
     """AdaptiveController.update in one call (see its numpy form for the equations).
 
-    (gated) the supervisor on the frame, W reset where the watchdog fired; (guarded) the
+    eps is the error W adapts on (e_w, e, or the delay-compensated error). (gated) the
+    supervisor on the frame, W reset where the watchdog fired; (guarded) the
     ungated watchdog (:func:`guard_frame`), W reset when it fires; W adapted in the rows whose
     gate is open, unless the ungated watchdog fired (adapt: past adapt_after; first: samples of
     the frame before it; leak_w: the frame's leakage factor of W); then Q (q_method 1: LS, 2:
@@ -684,7 +686,7 @@ def controller_update(e: np.ndarray, e_w: np.ndarray, e_s: np.ndarray, gated: bo
         for j in range(nj):
             any_row = any_row or rows[j]
         if any_row:
-            update_w(w, fe, e_w if modified else e, first, rows, decentralized, mu_w,
+            update_w(w, fe, eps, first, rows, decentralized, mu_w,
                      normalized, norm_eps, leak_w)
     if q_method == 1 and ((gated and fires > 0) or gfire):
         r[:] = 0.0  # forget the LS statistics of the transient (AdaptiveController.update)

@@ -19,7 +19,10 @@
   frame of that first_sample (:meth:`AvcNode._answer_repeat`), so that a frame lost on any hop
   of the chain is repeated too;
 * ``AVC_TRACE=1`` in the environment: :class:`TopicTrace` logs what the node matched, sent
-  and received (first frames, matched events, a summary at exit).
+  and received (first frames, matched events, a summary at exit);
+* ``AVC_SUMMARY_DIR=DIR`` (set by the launcher): at exit the node writes its run summary there
+  (:func:`write_summary`: status, diagnostics, ERROR messages; the plant side's end of e and d),
+  from which ``./avc launch`` prints the run's result and chooses its exit status.
 
 :func:`run_node` is the Jazzy main pattern (init, EventsExecutor driven by spin_once so that
 SIGINT/SIGTERM stop it, KeyboardInterrupt/ExternalShutdownException, destroy_node and
@@ -54,6 +57,7 @@ from avc_common.config import ConfigError, param
 from avc_common.join import FrameJoin
 from avc_common.params import ConfigParameters
 from avc_common.qos import MONITOR
+from avc_common.run_tail import SUMMARY_ENV, RunTail
 from avc_common.topic_trace import TRACE_ENV, TopicTrace, first_sample_of
 from avc_interfaces.msg import SignalFrame
 
@@ -79,6 +83,10 @@ class AvcNode(Node):
             self.trace = TopicTrace(self)
         self.exit_code: int | None = None
         self.counters: Counter[str] = Counter()
+        #: ERROR messages of the run (report_error, refused parameters): the run summary's
+        self.errors: list[str] = []
+        #: plant-side nodes: the end of the run's e and d, for the run summary (run_tail)
+        self.run_tail: RunTail | None = None
         self.monitor_decimation = monitor_decimation
         self.status_message = 'starting'
         self.peers_ready = False
@@ -168,6 +176,7 @@ class AvcNode(Node):
         for msg in params.refused_at_start:
             self.counters['refused_parameters'] += 1
             self.status_message = msg
+            self.errors.append(msg)
         return params.config
 
     # -- joins ----------------------------------------------------------------------------
@@ -317,6 +326,15 @@ class AvcNode(Node):
         timer = self.create_timer(0.05, poll, clock=self._steady)
 
     # -- run control ----------------------------------------------------------------------
+    def report_error(self, message: str) -> None:
+        """Log an ERROR and keep it for the run summary (a run with one does not succeed)."""
+        self.get_logger().error(message)
+        self.errors.append(message)
+
+    def run_facts(self) -> dict[str, Any]:
+        """Facts for the run summary's tail file (override: a gearbox's f_m and orders)."""
+        return {}
+
     def finish(self, code: int = 0, message: str = '') -> None:
         """End the run: :func:`run_node` stops spinning and returns ``code``.
 
@@ -324,7 +342,10 @@ class AvcNode(Node):
         :param message: logged (info for 0, error otherwise).
         """
         if message:
-            (self.get_logger().info if code == 0 else self.get_logger().error)(message)
+            if code == 0:
+                self.get_logger().info(message)
+            else:
+                self.report_error(message)
         self.status_message = message or ('done' if code == 0 else 'failed')
         if self.exit_code is None:
             self.exit_code = code
@@ -413,6 +434,37 @@ def take_queued(sub: Any) -> list[Any]:
         out.append(got[0])
 
 
+def _level_name(level: bytes) -> str:
+    return {DiagnosticStatus.OK: 'OK', DiagnosticStatus.WARN: 'WARN',
+            DiagnosticStatus.ERROR: 'ERROR'}.get(level, 'STALE')
+
+
+def write_summary(node: Node, status: int) -> None:
+    """With ``AVC_SUMMARY_DIR`` set (the launcher sets it): ``<dir>/<node>.json`` (exit status,
+    diagnostic level and values, the ERROR messages) and, for a plant-side node,
+    ``<dir>/<node>.tail.npz`` (avc_common.run_tail). Read by avc_bringup.run_summary."""
+    folder = os.environ.get(SUMMARY_ENV)
+    if not folder or not isinstance(node, AvcNode):
+        return
+    import json
+    from pathlib import Path
+    path = Path(folder)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        name = node.get_name()
+        doc = {'node': name, 'status': status, 'level': _level_name(node.diagnostic_level()),
+               'message': node.status_message, 'errors': node.errors,
+               'values': {k: v if isinstance(v, (int, float, str, bool)) or v is None
+                          else str(v) for k, v in node.diagnostic_values().items()}}
+        (path / f'{name}.json').write_text(json.dumps(doc, indent=1, default=str))
+        if node.run_tail is not None:
+            node.run_tail.save(path / f'{name}.tail.npz', getattr(node, 'fs', 0.0),
+                               **node.run_facts())
+    except (OSError, ValueError, TypeError) as err:
+        print(f'{node.get_name()}: could not write the run summary to {folder}: {err}',
+              file=sys.stderr, flush=True)
+
+
 def _log_cpu(node: Node) -> None:
     """Print the CPU time since the peers were matched and its cost per processed frame."""
     start = getattr(node, 'cpu_at_ready', None)
@@ -478,6 +530,7 @@ def run_node(node_cls: type[Node], args: list[str] | None = None) -> int:
         print(f'{prog}: error: could not parse the ROS arguments: {err}', file=sys.stderr)
         return EXIT_CONFIG
     node = None
+    status = EXIT_CONFIG
     profile = _start_profile()
     try:
         node = node_cls()
@@ -492,14 +545,17 @@ def run_node(node_cls: type[Node], args: list[str] | None = None) -> int:
                 executor.spin_until_future_complete(done, timeout_sec=1.0)
             else:
                 executor.spin_once(timeout_sec=0.1)
-        return int(getattr(node, 'exit_code', None) or 0)
+        status = int(getattr(node, 'exit_code', None) or 0)
+        return status
     except (KeyboardInterrupt, ExternalShutdownException):
-        return int(getattr(node, 'exit_code', None) or 0)
+        status = int(getattr(node, 'exit_code', None) or 0)
+        return status
     except ConfigError as err:
         print(f'{prog}: error: {err}', file=sys.stderr)
         return EXIT_CONFIG
     finally:
         if node is not None:
+            write_summary(node, status)
             if getattr(node, 'trace', None) is not None:
                 node.trace.summary('exit')
             _log_cpu(node)

@@ -154,7 +154,7 @@ class ConfigParameters:
                 raise ConfigError(msg) from None
             msg += f'; refused, using the default {default!r}'
             self.refused_at_start.append(msg)
-            self.node.get_logger().error(msg)
+            self.node.get_logger().error(msg)  # (AvcNode.declare_config keeps it for the summary)
             return default
 
     def _set_field(self, f: dataclasses.Field, value: Any) -> None:

@@ -52,6 +52,7 @@ from avc_common.frames import (
 )
 from avc_common.node_base import AvcNode, PlantSidePeerCounts, plant_side_peers, run_node
 from avc_common.qos import CLOCK, ESTIMATE, LOCKSTEP, LOCKSTEP_PUB
+from avc_common.run_tail import SUMMARY_WINDOW_S, RunTail, plant_facts
 from avc_interfaces.msg import SecondaryPath, SignalFrame
 from gear_plant_sim.factory import PLANTS, make_plant
 
@@ -197,6 +198,7 @@ class PlantNode(AvcNode):
         self.frame = 0
         self._u_last = np.zeros((self.n, self.plant.num_actuators))
         self._power = PowerWindow()
+        self.run_tail = RunTail(self.plant.num_errors, round(SUMMARY_WINDOW_S * self.fs))
         self.declare_monitors('error_power_db', 'attenuation_db', 'missed_frames')
         self.pub_ref = self.create_publisher(SignalFrame, 'plant/reference', LOCKSTEP_PUB)
         self.pub_err = self.create_publisher(SignalFrame, 'plant/error', LOCKSTEP_PUB)
@@ -359,6 +361,7 @@ class PlantNode(AvcNode):
         if self.pub_clock.get_subscription_count():
             self.pub_clock.publish(clock_cdr(self.frame * self.n, self.fs))
         self._power.add(out.error, out.disturbance)
+        self.run_tail.push(out.error, out.disturbance)
         if self.frame % self.monitor_decimation == 0:
             self.monitor({**self._power.pop(), 'missed_frames': self.counters['missed_frames']})
         if self.num_frames and self.frame >= self.num_frames:
@@ -391,6 +394,10 @@ class PlantNode(AvcNode):
                     f'{rest * self.n / self.fs / steady:.2f}; frame round trip '
                     f'p50 {p50:.3f} ms, p99 {p99:.3f} ms; last frames acknowledged in '
                     f'{t_ack:.3f} s')
+
+    def run_facts(self) -> dict[str, Any]:
+        """The run summary's facts: a gearbox's mesh frequency and controlled orders now."""
+        return plant_facts(self.plant)
 
     def _publish_true_path(self, k0: int) -> None:
         """The plant's linearised secondary path, in force from sample k0 (evaluation only)."""

@@ -41,7 +41,7 @@ import numpy as np
 
 from avc_common import kernels
 from avc_common.config import param, validate
-from avc_common.fir import TapDelayLine
+from avc_common.fir import SampleDelay, TapDelayLine
 from avc_common.supervisor import IdentificationSupervisor
 
 PROBES = ('energy', 'constant', 'off')
@@ -55,6 +55,11 @@ class IdentifierConfig:
 
     taps: int = param(32, 'length L_s of each secondary-path estimate [taps]', lo=1, hi=4096,
                       read_only=True)
+    s_hat_delay: int = param(0, 'samples of I/O delay before S_hat: the identified path is '
+                             'z^-D S_hat(z), D the frames a rig\'s DAQ buffers a drive (set by '
+                             'the launcher from the bridge\'s backend) times N; S_hat\'s taps '
+                             'then cover the path itself, not the buffering',
+                             lo=0, hi=10**6, read_only=True)
     mu_s: float = param(0.5, 'step size mu_s of S_hat (Eq. 15), per unit probe variance: the '
                         'applied step is mu_s / (L_s sigma^2)', lo=0.0, hi=100.0)
     probe: str = param('energy', "probe v': 'energy' (Eq. 19), 'constant' (Eriksson) or 'off'",
@@ -178,6 +183,8 @@ class OnlineIdentifier:
             self.s_hat[...] = s_hat0
         self._rng = np.random.Generator(np.random.PCG64(config.seed))
         self._v_line = TapDelayLine(self.j, config.taps)
+        # the probe as it reaches the error frame: v'(n - D) (D = s_hat_delay; None for 0)
+        self._v_delay = SampleDelay(self.j, config.s_hat_delay) if config.s_hat_delay else None
         self._s2 = self.s_hat.reshape(self.k, -1)  # (K, J L_s) view, the regressor layout
         self._s_open = self._s2.copy()  # S_hat when the gate last opened (watchdog restore)
         # samples left without S_hat updates after a watchdog reset (an array: kernel state)
@@ -261,8 +268,11 @@ class OnlineIdentifier:
 
     def update(self, e: np.ndarray, v: np.ndarray, q: np.ndarray | None = None) -> IdentifierOutput:
         """Identify from one frame: the error e (N, K), the probe v (N, J) that was applied,
-        and q = Q * x (N, K) from the controller (ignored when ``use_q`` is off).
+        and q = Q * x (N, K) from the controller (ignored when ``use_q`` is off). With
+        ``s_hat_delay`` D the probe is identified as it reaches e: v'(n - D).
         """
+        if self._v_delay is not None:
+            v = self._v_delay.push(v)
         if self.fast:
             return self._update_fast(e, v, q)
         cfg = self.config

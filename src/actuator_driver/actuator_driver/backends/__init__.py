@@ -99,6 +99,27 @@ def check_options(name: str, options: dict[str, Any], known: dict[str, type | tu
                                f'({type(options[key]).__name__}: {options[key]!r})')
 
 
+#: Frames a backend's buffers hold a drive, by name: (option, its default, frames added to it).
+_BUFFERING = {'loopback': ('io_delay_frames', 2, 0), 'portaudio': ('prefill_frames', 1, 1),
+              'nidaqmx': ('prefill_frames', 2, 1)}
+
+
+def buffer_delay_frames(name: str, options: dict[str, Any] | None = None) -> int:
+    """The frames d between a drive's input frame and its output frame that the backend's own
+    buffering makes (the loopback: ``io_delay_frames``; PortAudio and NI-DAQmx: the output
+    queue primed with ``prefill_frames`` zero frames, plus the one frame a drive of input frame
+    k waits for the next output block). A lower bound of the rig's I/O delay: a device's
+    converter and driver latency come on top (measure it: ``actuator_driver.latency``). At
+    least 2 (the least a frame-based duplex stream allows); 2 for an unknown name or a bad
+    option (the backend itself refuses those when it opens).
+    """
+    option, default, extra = _BUFFERING.get(name, ('', 2, 0))
+    value = (options or {}).get(option, default) if option else default
+    if not isinstance(value, int) or isinstance(value, bool):
+        value = default
+    return max(2, value + extra)
+
+
 def make_backend(name: str, fs: float, frame_size: int, io: ChannelIo,
                  options: dict[str, Any] | None = None,
                  plant_factory: Callable[[], Any] | None = None) -> Backend:

@@ -1,10 +1,11 @@
-# The simulated gearbox (SPEC.md, issue 4) in lock-step: plant, controller, identifier and driver
-# as four processes. ./avc launch gearbox --duration 2 [--run method=fxlms-true-s ...]
+# The simulated gearbox (SPEC.md) in lock-step: plant, controller, identifier and driver as four
+# processes. ./avc launch gearbox --duration 6 [--run speed_steps=[[2.0,1000.0]]]
+# [--plant hardware --backend loopback]
 # run_config: the project's gearbox preset (avc_bringup.presets.gearbox_run_config: 500 rpm,
-# tacho reference at 1, 2, 3 f_m, sensor noise, N = 150, L_s = 128, 1 s pre-identification);
-# the other fields are its overrides (--run FIELD=VALUE, e.g. speed_steps=[[2.0,1000.0]]), and
-# the nodes get exactly the in-process pipeline's parameters (avc_bringup.graph_params).
-# (1 s pre-identification + duration_s must be whole frames of 150 samples: 0.5, 2, 3.5 s ...)
+# tacho reference at every mesh order below 4.5 kHz, Newton step of W, sensor noise, N = 300,
+# L_s = 256, 1 s pre-identification); the other fields are its overrides (--run FIELD=VALUE),
+# and the nodes get exactly the in-process pipeline's parameters (avc_bringup.graph_params).
+# A --duration that is not whole frames (with the 1 s pre-identification) is rounded up.
 description: gearbox plant (SPEC.md) + modified FxLMS + online S-hat + driver, lock-step
 run_config: {preset: gearbox, duration_s: 2.0}
 # cpus: the critical path of a frame (plant -> identifier -> controller -> driver) alternates

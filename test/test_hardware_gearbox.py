@@ -1,0 +1,82 @@
+"""The gearbox through the hardware bridge (loopback backend) against the lock-step graph.
+
+``./avc launch gearbox --plant hardware --backend loopback`` runs the same controller,
+identifier and driver against the bridge, free-running, with the drive of frame k acting during
+frame k + 2 (600 samples at N = 300). The launcher adapts the controller and the identifier to
+that delay from the backend's buffering (anc_controller.rig_delay); this test checks that the
+result is the lock-step graph's: overall attenuation within 3 dB at s3 and s4, and every fully
+weighted order (below the reference taper, h f_m <= cut-off - fade) within 3 dB, both counted
+up to 30 dB (the acceptance asks >= 20 dB of an order; deeper lines approach the sensor noise,
+where a few dB are the noise's own scatter between two runs: order 14 at 500 rpm gave 59 / 43 dB
+in lock-step and 34 / 31 dB on the bridge after 2 s, 53 / 51 dB after 6 s).
+
+Time bounds (a busy 2-core machine): each run is 1 s of pre-identification + 6.02 s of control
+= 234 frames of 30 ms; lock-step runs at about 1-2.5 x real time (<= 7 s), the bridge at real
+time after its 50-frame handshake (~8 s); with start-up (kernels loaded, discovery: up to ~15 s
+on a loaded machine) each launch takes well under 50 s (110 s allowed), and the test's bound
+is 300 s for both.
+A host stall longer than the driver's watchdog timeout (0.2 s) trips the latched watchdog and
+the drive is zero from then on: the launch then exits 3 (an ERROR: the driver faulted) and the
+run is no measurement of the loop; the test says so and repeats it once.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from avc_bringup import run_summary
+from avc_bringup.presets import GEARBOX_CUTOFF_HZ, GEARBOX_FADE_HZ
+
+DURATION = '6'  # s of control, as README gives it (rounded up to 6.02 s: whole frames)
+CAP_DB = 30.0
+NODES = ['plant', 'controller', 'identifier', 'driver']
+
+
+def launch(tmp_path: Path, domain: str, tag: str, *extra: str) -> tuple[int, str, Path]:
+    logs = tmp_path / tag
+    cmd = [sys.executable, '-m', 'avc_bringup.cli', 'launch', 'gearbox', '--duration', DURATION,
+           '--domain-id', domain, '--log-dir', str(logs), *extra]
+    p = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                       timeout=110, start_new_session=True)
+    return p.returncode, p.stdout, logs
+
+
+def measured(tmp_path: Path, domain: str, tag: str, *extra: str) -> run_summary.RunSummary:
+    rc, out, logs = launch(tmp_path, domain, tag, *extra)
+    summary = run_summary.read_summary(logs / 'summary', NODES, ['controller'])
+    driver = summary.nodes.get('driver', {}).get('values', {})
+    if rc == run_summary.EXIT_ERRORS and str(driver.get('drive/state', '')).startswith('fault'):
+        print(f'\n{tag}: the host stalled past the watchdog (driver faulted): no measurement, '
+              'repeated once')
+        rc, out, logs = launch(tmp_path, domain, tag + '-again', *extra)
+        summary = run_summary.read_summary(logs / 'summary', NODES, ['controller'])
+    assert rc == 0, out
+    assert 'overall attenuation (last 0.5 s, sensors s3/s4)' in out, out
+    assert '--duration 6 s rounded up to 6.02 s' in out, out
+    return summary
+
+
+@pytest.mark.timeout(300)
+def test_the_gearbox_on_the_bridge_is_controlled_as_in_lock_step(ros_env, tmp_path) -> None:
+    domain = ros_env['ROS_DOMAIN_ID']
+    lock = measured(tmp_path, domain, 'lockstep')
+    rig = measured(tmp_path, domain, 'bridge', '--plant', 'hardware', '--backend', 'loopback')
+    print(f'\noverall s3/s4: lock-step {lock.overall_db}, bridge {rig.overall_db} dB')
+    assert lock.overall_db is not None and rig.overall_db is not None
+    for a, b in zip(lock.overall_db, rig.overall_db, strict=True):
+        assert a >= 15.0 and abs(a - b) <= 3.0, (lock.overall_db, rig.overall_db)
+    full = GEARBOX_CUTOFF_HZ - GEARBOX_FADE_HZ
+    compared = 0
+    for o_l, o_r in zip(lock.orders, rig.orders, strict=True):
+        assert o_l['order'] == o_r['order']
+        if o_l['f_hz'] > full:
+            continue
+        for a, b in zip(o_l['attenuation_db'], o_r['attenuation_db'], strict=True):
+            assert abs(min(a, CAP_DB) - min(b, CAP_DB)) <= 3.0, (o_l, o_r)
+        compared += 1
+    assert compared >= 15, compared  # 500 rpm: orders 1-16 below 3800 Hz
+    assert not rig.diverged and rig.counter('watchdog_resets') == 0
