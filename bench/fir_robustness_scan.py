@@ -2,8 +2,9 @@
 
 For every (scenario, method, probe variance sigma^2) it runs seeds 0..9 (1 s of control, fs = 10
 kHz, L = 32, mu_w = 0.01, default configuration of the method) and reports the median and worst
-attenuation over the last 20 %, the number of failed runs (diverged: non-finite or |e| > 1000
-max|d|; or stuck: |u| at the force limit in the last 20 %), the median / worst time to -20 dB
+attenuation over the last 20 % (10 log10 P_d / P_e, positive = reduced), the number of failed
+runs (diverged: non-finite or |e| > 1000 max|d|; or stuck: |u| at the force limit in the last
+20 %), the median / worst time to 20 dB
 (10 ms sliding window, from the start of control), the median time at which the identification
 gate opened and the watchdog resets. Prints a table and writes bench/out/fir_robustness_scan.json.
 The runs and their figures are bench/fir_runs.py, shared with bench/robustness.py.
@@ -47,12 +48,12 @@ def one(job: Job) -> dict:
 
 def summarise(rows: list[dict]) -> dict:
     att = [r['attenuation_db'] for r in rows if not r['failed']]
-    att_all = [r['attenuation_db'] if not r['failed'] else float('inf') for r in rows]
+    att_all = [r['attenuation_db'] if not r['failed'] else -float('inf') for r in rows]
     t20 = [r['time_to_20db_s'] if r['time_to_20db_s'] is not None else float('inf')
            for r in rows]
     gate = [r['gate_opened_s'][0] for r in rows if r['gate_opened_s']]
-    return {'median_db': float(np.median(att_all)), 'worst_db': float(np.max(att_all)),
-            'best_db': float(np.min(att)) if att else None,
+    return {'median_db': float(np.median(att_all)), 'worst_db': float(np.min(att_all)),
+            'best_db': float(np.max(att)) if att else None,
             'failed': sum(r['failed'] for r in rows), 'runs': len(rows),
             't20_median_s': float(np.median(t20)), 't20_worst_s': float(np.max(t20)),
             'gate_open_median_s': float(np.median(gate)) if gate else None,

@@ -12,14 +12,15 @@ Figures of one run (:func:`run_figures`, :func:`change_figures`):
   stops such a run early); stuck: |u| at the 200 N force limit in the metric tail; failed:
   either;
 * attenuation over the metric tail: the last 20 %, the last 0.5 s of the 2 s change scenarios;
-* time to -20 dB: the end of the first 10 ms sliding window at -20 dB, from the start of
+* attenuation in dB is 10 log10(P_d / P_e): positive = reduced (avc_bringup.metrics);
+* time to 20 dB: the end of the first 10 ms sliding window at 20 dB, from the start of
   control;
 * before / after a change: attenuation over the ``before_s`` (0.2 s) before the change, and over
   the last 0.5 s;
 * re-convergence time (:func:`reconverge_s`): from the change to the end of the first 10 ms
-  window (windows starting at the change or later) from which every later window of the run is
-  at or below ``level_db`` (-20 dB) relative to d; 0 if no window after the change is above
-  it, None if the last one still is.
+  window (windows starting at the change or later) from which every later window of the run has
+  an attenuation of at least ``level_db`` (20 dB); 0 if every window after the change has it,
+  None if the last one still has not.
 """
 
 from __future__ import annotations
@@ -124,27 +125,28 @@ def run_figures(scenario: str, cfg: RunConfig, res: RunResult,
 
 
 def window_attenuation_db(e: np.ndarray, d: np.ndarray, start: int, stop: int) -> float | None:
-    """10 log10(sum e^2 / sum d^2) over samples start .. stop - 1 [dB]; None if undefined
-    (no samples, d zero or a non-finite value)."""
+    """Attenuation 10 log10(sum d^2 / sum e^2) over samples start .. stop - 1 [dB]; None if
+    undefined (no samples, e or d zero, or a non-finite value)."""
     pe = float(np.sum(np.square(e[start:stop])))
     pd = float(np.sum(np.square(d[start:stop])))
     if stop <= start or not (pd > 0 and np.isfinite(pe) and np.isfinite(pd)):
         return None
-    return metrics.to_db(pe / pd)
+    return float('inf') if pe == 0 else metrics.to_db(pd / pe)
 
 
-def reconverge_s(e: np.ndarray, d: np.ndarray, fs: float, start: int, level_db: float = -20.0,
+def reconverge_s(e: np.ndarray, d: np.ndarray, fs: float, start: int, level_db: float = 20.0,
                  window_s: float = 0.01) -> float | None:
     """Time [s] from sample ``start`` (the change) to re-convergence (module docstring).
 
-    :return: the end of the first ``window_s`` window from which every later window is at or
-        below ``level_db``; 0.0 if none after ``start`` is above it; None if the last one is.
+    :return: the end of the first ``window_s`` window from which every later window has at
+        least ``level_db`` of attenuation; 0.0 if all after ``start`` have; None if the last
+        one has not.
     """
     window = max(1, round(window_s * fs))
     if len(e) - start < window:
         return None
     att = metrics.sliding_attenuation_db(e[start:], d[start:], window)
-    bad = np.flatnonzero(~(att <= level_db))  # NaN (d = 0 or non-finite e) counts as above
+    bad = np.flatnonzero(~(att >= level_db))  # NaN (d = 0 or non-finite e) counts as short
     if len(bad) == 0:
         return 0.0
     if bad[-1] == len(att) - 1:
@@ -153,7 +155,7 @@ def reconverge_s(e: np.ndarray, d: np.ndarray, fs: float, start: int, level_db: 
 
 
 def change_figures(scenario: str, cfg: RunConfig, res: RunResult, before_s: float = 0.2,
-                   level_db: float = -20.0, gate_opened_s: Sequence[float] = ()
+                   level_db: float = 20.0, gate_opened_s: Sequence[float] = ()
                    ) -> dict[str, Any]:
     """Before / after / re-convergence figures of a run with a change (module docstring).
 
@@ -194,10 +196,14 @@ def map_jobs(fn: Callable[[T], R], jobs: Sequence[T], workers: int = 2) -> list[
     return [fn(j) for j in jobs]
 
 
-def median_worst(values: Iterable[float | None]) -> tuple[float | None, float | None]:
-    """(median, largest) of values with None counted as +inf (a failed run is the worst one:
-    attenuation in dB and times, larger is worse); (None, None) for no values."""
-    vals = [np.inf if v is None else float(v) for v in values]
+def median_worst(values: Iterable[float | None], larger_is_worse: bool = True
+                 ) -> tuple[float | None, float | None]:
+    """(median, worst) of values with None counted as the worst possible (a failed run is the
+    worst one): times, larger is worse; attenuation in dB (``larger_is_worse=False``), smaller
+    is worse; (None, None) for no values."""
+    bad = np.inf if larger_is_worse else -np.inf
+    vals = [bad if v is None else float(v) for v in values]
     if not vals:
         return None, None
-    return float(np.median(vals)), float(np.max(vals))
+    worst = np.max(vals) if larger_is_worse else np.min(vals)
+    return float(np.median(vals)), float(worst)

@@ -73,9 +73,9 @@ def seed_table(seeds: int, pool) -> list[dict[str, Any]]:
             'case': label,
             'runs': len(runs),
             'median_attenuation_db': statistics.median(atts) if atts else None,
-            'worst_attenuation_db': max(atts) if atts else None,
+            'worst_attenuation_db': min(atts) if atts else None,
             'diverged': sum(r['diverged'] for r in runs),
-            'failed_above_0db': sum(1 for a in atts if a > 0.0),
+            'amplified': sum(1 for a in atts if a < 0.0),
             'median_time_to_20db_s': statistics.median(t20) if len(t20) == len(runs) else None,
             'reached_20db': len(t20),
             'median_delta_s_db': _median([r['delta_s_db'] for r in runs]),
@@ -202,7 +202,7 @@ def main() -> int:
     print(f'\n== {args.seeds} seeds, 1 s runs, N = 1, L = 32, mu_w = 0.01 '
           f'({time.perf_counter() - t0:.0f} s)')
     print_table(report['seeds'], ['case', 'median_attenuation_db', 'worst_attenuation_db',
-                                  'diverged', 'failed_above_0db', 'median_time_to_20db_s',
+                                  'diverged', 'amplified', 'median_time_to_20db_s',
                                   'reached_20db', 'median_delta_s_db'])
     if not args.skip_figures:
         report['figures'] = figures(args.out)

@@ -13,10 +13,11 @@ per-sample form) unless ``--frame``; methods 'modified' (the default configurati
 robustness mechanisms of docs/ALGORITHM.md) and 'modified-plain' (the paper's algorithm as
 printed). Per cell: diverged runs (non-finite e or |e| > 1000 max|d|), stuck runs (|u| at the
 200 N limit over the last 0.5 s), attenuation over the 0.2 s before the change and over the last
-0.5 s (10 log10 of e^2/d^2), and the re-convergence time: from the change to the end of the first
-10 ms window from which every later window is at or below -20 dB (fir_runs.reconverge_s).
-Median / worst over the seeds, a failed run counted as the worst. Acceptance: 'modified', 0
-diverged, worst <= -40 dB over the last 0.5 s, in every cell.
+0.5 s (10 log10 of d^2/e^2, positive = reduced), and the re-convergence time: from the change
+to the end of the first 10 ms window from which every later window has at least 20 dB of
+attenuation (fir_runs.reconverge_s). Median / worst over the seeds, a failed run counted as the
+worst. Acceptance: 'modified', 0 diverged, worst >= 40 dB over the last 0.5 s, in every cell.
+(Tables made before 2026-12-22 give 10 log10 of e^2/d^2: the same numbers, negative.)
 
 **Gearbox** (bench/gearbox_gain_step.py, imported when it is there): the default gearbox
 configuration with a change of both actuators' force constant (x 0.3, x 3, sign flip) at 2 s of
@@ -69,12 +70,12 @@ from avc_common.join import FrameJoin
 SECTIONS = ('fir', 'gearbox', 'faults')
 FaultRow = dict[str, Any]
 FaultScenario = Callable[[], FaultRow]
-#: The acceptance: every cell of the default method at or below this over the last 0.5 s.
-ACCEPT_DB = -40.0
+#: The acceptance: every cell of the default method at or above this over the last 0.5 s.
+ACCEPT_DB = 40.0
 
 
 # -- FIR benchmark -----------------------------------------------------------------------------
-def fir_one(job: Job, before_s: float = 0.2, level_db: float = -20.0) -> dict[str, Any]:
+def fir_one(job: Job, before_s: float = 0.2, level_db: float = 20.0) -> dict[str, Any]:
     """One FIR run: the scan's figures plus before / after / re-convergence."""
     cfg, res, ctl = run_job(job)
     row = run_figures(job[0], cfg, res, ctl)
@@ -84,9 +85,9 @@ def fir_one(job: Job, before_s: float = 0.2, level_db: float = -20.0) -> dict[st
 
 def fir_summary(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Counts and median / worst figures of one (scenario, method, sigma^2) cell."""
-    b_med, b_worst = median_worst(r['attenuation_before_db'] for r in rows)
-    a_med, a_worst = median_worst(r['attenuation_after_db'] if not r['failed'] else None
-                                  for r in rows)
+    b_med, b_worst = median_worst((r['attenuation_before_db'] for r in rows), False)
+    a_med, a_worst = median_worst((r['attenuation_after_db'] if not r['failed'] else None
+                                   for r in rows), False)
     t_med, t_worst = median_worst(r['reconverge_s'] for r in rows)
     reopened = [r['gate_reopened_s'] for r in rows if r['gate_reopened_s'] is not None]
     return {'runs': len(rows), 'diverged': sum(r['diverged'] for r in rows),
@@ -138,12 +139,12 @@ def fir_section(args: argparse.Namespace) -> dict[str, Any]:
                       f"{_s(s['reconverge_worst_s'])} |")
     default = [s for s in table if s['method'] == 'modified' and s['scenario'] in CHANGE_SCENARIOS]
     met = bool(default) and all(s['diverged'] == 0 and s['stuck'] == 0 and s['after_worst_db']
-                                is not None and s['after_worst_db'] <= ACCEPT_DB
+                                is not None and s['after_worst_db'] >= ACCEPT_DB
                                 for s in default)
     n_runs = sum(s['runs'] for s in default)
     n_div = sum(s['diverged'] for s in default)
     if default:
-        print(f"\nacceptance (default 'modified': 0 diverged, <= {ACCEPT_DB:g} dB over the last "
+        print(f"\nacceptance (default 'modified': 0 diverged, >= {ACCEPT_DB:g} dB over the last "
               f"0.5 s): {'met' if met else 'NOT met'} ({n_div} of {n_runs} runs diverged); "
               f'wall {wall:.0f} s on {args.jobs} worker(s)')
     return {'frame': args.frame, 'seeds': seeds, 'before_s': args.before_s,
@@ -558,7 +559,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--seeds', type=int, default=10, help='FIR seeds 0 .. SEEDS-1')
     p.add_argument('--frame', type=int, default=1, help='FIR frame size N (1: per sample)')
     p.add_argument('--before-s', type=float, default=0.2, help='window before the change [s]')
-    p.add_argument('--level-db', type=float, default=-20.0, help='re-convergence level [dB]')
+    p.add_argument('--level-db', type=float, default=20.0,
+                   help='re-convergence level: attenuation [dB], positive = reduced')
     p.add_argument('--gearbox-seeds', type=int, default=10)
     p.add_argument('--gearbox-change', action='append', help='gearbox changes (default: all)')
     p.add_argument('--multi-process', action='store_true', help='also the multi-process faults')

@@ -19,7 +19,8 @@ FS = 1000.0
 
 
 def synthetic(e_after: np.ndarray, diverged: bool = False) -> tuple[SimpleNamespace, ...]:
-    """2 s at 1 kHz, d = 1, e = 1e-3 (-60 dB) before the change at 1 s, then ``e_after``."""
+    """2 s at 1 kHz, d = 1, e = 1e-3 (60 dB of attenuation) before the change at 1 s, then
+    ``e_after``."""
     d = np.ones((2000, 1))
     e = np.concatenate((np.full(1000, 1e-3), e_after))[:, None]
     cfg = SimpleNamespace(change_at_s=1.0, fs=FS)
@@ -32,9 +33,9 @@ def test_before_after_and_reconvergence_of_a_change() -> None:
     after[400:403] = 1.0  # a relapse at 0.4 s: re-converged only after it
     cfg, res = synthetic(after)
     fig = fir_runs.change_figures('sign-flip', cfg, res, gate_opened_s=(0.04, 1.2))
-    assert fig['attenuation_before_db'] == pytest.approx(-60.0)
-    assert fig['attenuation_after_db'] == pytest.approx(-60.0)  # the last 0.5 s
-    # the end of the first 10 ms window after the last one above -20 dB
+    assert fig['attenuation_before_db'] == pytest.approx(60.0)
+    assert fig['attenuation_after_db'] == pytest.approx(60.0)  # the last 0.5 s
+    # the end of the first 10 ms window after the last one short of 20 dB
     assert 0.403 < fig['reconverge_s'] <= 0.413
     assert fig['gate_reopened_s'] == pytest.approx(0.2)
     res.e[1400:1403] = 1e-3
@@ -54,9 +55,11 @@ def test_a_diverged_run_keeps_its_before_figure_only() -> None:
     cfg, res = synthetic(after, diverged=True)
     res.d[1200:] = 0.0
     fig = fir_runs.change_figures('sign-flip', cfg, res)
-    assert fig['attenuation_before_db'] == pytest.approx(-60.0)
+    assert fig['attenuation_before_db'] == pytest.approx(60.0)
     assert fig['attenuation_after_db'] is None and fig['reconverge_s'] is None
-    assert fir_runs.median_worst([-50.0, None, -70.0]) == (-50.0, np.inf)
+    # attenuation: smaller is worse, a failed run the worst; times: larger is worse
+    assert fir_runs.median_worst([50.0, None, 70.0], False) == (50.0, -np.inf)
+    assert fir_runs.median_worst([0.1, None, 0.3]) == (0.3, np.inf)
 
 
 def test_fault_rows() -> None:

@@ -589,6 +589,9 @@ class AdaptiveController:
         self.taps_s = s_hat_taps + self._delay
         self._s_in_shape = (self.k, self.j, s_hat_taps)
         self._s_pad = np.zeros((self.k, self.j, self.taps_s)) if self._delay else None
+        # order guard: the zero blocks of the frames whose drive is in the error (bulk delay)
+        self._zero_hist: collections.deque[np.ndarray] = collections.deque()
+        self._lag_frames = 0  # ... and how many frames before this one those are
         self.fixed_s_hat = None if fixed_s_hat is None else np.asarray(fixed_s_hat, dtype=float)
         if self.fixed_s_hat is not None and self.fixed_s_hat.shape != self._s_in_shape:
             raise ValueError(f'fixed_s_hat must have shape {self._s_in_shape}, '
@@ -780,7 +783,7 @@ class AdaptiveController:
         eps = e_w if cfg.method == 'modified' else e
         if self._compensate:
             eps = self._compensated(e_w, self._xf_line.window())
-        zero = self._blocks_zero()  # before any reset: the W that made this frame
+        zero = self._blocks_zero(n)  # before any reset: the W that made this frame
         rows = self._supervise(e, e_w, e_s) if self.gated else None
         gfire = self._guard_frame(start, e_w) if self.guarded else False
         if gfire:
@@ -843,13 +846,22 @@ class AdaptiveController:
             self._track_gain(start, r, self._s_y, e_w)
         self._x_win = None
 
-    def _blocks_zero(self) -> np.ndarray | None:
-        """Whether W is zero in each Newton block (order guard), else None."""
+    def _blocks_zero(self, n: int) -> np.ndarray | None:
+        """Whether W is zero in each Newton block (order guard), else None: in this frame and,
+        with the bulk delay D (s_hat_delay), in the ceil(D / n) frames before it, whose drive
+        is in this frame's error."""
         if self.order_guard is None:
             return None
         g, b = self.order_guard.groups, self.config.newton_block
         w = np.pad(self.w, ((0, 0), (0, g * b - self.i), (0, 0)))
-        return ~np.any(w.reshape(self.j, g, -1) != 0.0, axis=(0, 2))
+        zero = ~np.any(w.reshape(self.j, g, -1) != 0.0, axis=(0, 2))
+        if not self._delay:
+            return zero
+        self._zero_hist.append(zero)
+        self._lag_frames = -(-self._delay // max(n, 1))
+        while len(self._zero_hist) > self._lag_frames + 1:
+            self._zero_hist.popleft()
+        return np.logical_and.reduce(list(self._zero_hist))
 
     def _w_was_reset(self) -> None:
         """The gate's watchdog reset W: the force limit's and the order guard's histories no
@@ -883,7 +895,7 @@ class AdaptiveController:
         if step is not None:
             self._w2 -= self._mu_w() * step
         if self.order_guard is not None and zero is not None:
-            off = self.order_guard.observe(x, e_obs, zero, self.samples)
+            off = self.order_guard.observe(x, e_obs, zero, self.samples, self._lag_frames)
             if off.any():
                 cols = np.repeat(off, cfg.newton_block)[:self.i]
                 self.w[:, cols, :] = 0.0
@@ -1059,7 +1071,7 @@ class AdaptiveController:
         if newton:  # the frame's windows before the kernel moves the lines on
             xf2 = _line_window(self._fe, cfg.taps_w, n)[first:].reshape((n - first) * self.k, -1)
             x_now = _line_window(self._xe, 1, n)[first:, :, 0].copy()
-            zero = self._blocks_zero()  # before the kernel's resets: the W of this frame
+            zero = self._blocks_zero(n)  # before the kernel's resets: the W of this frame
         fires, starts, gfire = kernels.controller_update(
             e, e_w, e_s, eps, self.gated, sup._state, sup._flags,
             (1.0 - 1.0 / sup.tau) ** n if self.gated else 1.0, sup.ratio,

@@ -86,10 +86,13 @@ class OrderGuard:
         return out
 
     def observe(self, x: np.ndarray, eps: np.ndarray, zero: np.ndarray,
-                sample: int) -> np.ndarray:
+                sample: int, lag: int = 0) -> np.ndarray:
         """One frame: x (n, I), eps (n, K), zero (groups,) whether W_b was zero throughout the
-        frame. Returns the mask (groups,) of the blocks whose W must be zero after this
-        frame's step (tripped now, or held)."""
+        frames whose drive makes this frame's error (this frame; with a rig's I/O delay also the
+        frames before it, AdaptiveController); ``lag`` those frames before it (0 in
+        lock-step): a hold is that much longer, so that the drive of the W it resets has left
+        the error before the order is released. Returns the mask (groups,) of the blocks whose
+        W must be zero after this frame's step (tripped now, or held)."""
         amp = self.amplitudes(x, eps)
         omega = self.frequencies(x)
         live = amp > 0.0
@@ -102,12 +105,14 @@ class OrderGuard:
             self.baseline[moved] = np.nan  # void: measured at another speed
             self.omega[moved] = np.nan
             known = np.isfinite(self.baseline)
-            trip = ~zero & known & (amp > self.factor * self.baseline)
+            # (not while held: through a rig's I/O delay the line of a W just reset stays in
+            # the error for the frames its drive is still on the way)
+            trip = ~zero & known & (amp > self.factor * self.baseline) & (self.hold == 0)
             converged = ~zero & known & (amp * self.factor < self.baseline)
         self.trips[converged] = 0
         for b in np.flatnonzero(trip):
             self.trips[b] += 1
-            self.hold[b] = min(self.hold_max, 4 ** (self.trips[b] - 1))
+            self.hold[b] = min(self.hold_max, 4 ** (self.trips[b] - 1)) + lag
             self.events.append((sample, int(b)))
         held = self.hold > 0
         self.hold[held & ~trip] -= 1  # a hold counts the frames after the trip's

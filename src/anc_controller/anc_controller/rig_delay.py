@@ -11,17 +11,23 @@ in-process pipeline (``RunConfig.io_delay_frames``) alike:
   Bjarnason), so that with an accurate S_hat the delay is out of the adaptation loop;
 * the W step keeps the margin it has without the delay against the stability bound of a
   first-order loop delayed by d frames: x[k+1] = x[k] - g x[k-d] is stable for
-  g < 2 sin(pi / (2 (2 d + 1))) (2 for d = 0, 0.62 for d = 2). The compensation only removes
-  the delay of what S_hat models: while S_hat is coarse (the first frames of an online
-  identification, a changed path) the loop is a delayed one. An LMS step is scaled by the
-  bound's ratio (its per-frame gain depends on the signals, the ratio does not); the Newton
-  step, whose per-frame gain is mu_w itself, is capped at half the bound.
+  g < 2 sin(pi / (2 (2 d + 1))) (2 for d = 0, 0.62 for d = 2), so mu_w is scaled by that
+  bound over 2 (0.31 for d = 2, 0.22 for d = 3, 0.17 for d = 4), for the LMS and the Newton
+  step alike. The compensation removes the delay only from what S_hat models: while S_hat is
+  coarse (the first frames of an online identification, a changed path), and wherever it is
+  wrong (the gearbox's orders in the anti-alias roll-off, |S| ~300 x below its level, where
+  S_hat is 2-7 x off), the loop is a delayed one.
 
 Measured in process (FIR benchmark, N = 100, mu_w = 0.01, 3 s): without any of this the
-2-frame delay gives +3.8 dB (S_hat's 32 taps cannot reach the path); with the delay modelled
+2-frame delay gives -3.8 dB (S_hat's 32 taps cannot reach the path); with the delay modelled
 and compensated but the step unscaled, 0.005 and 0.01 still diverge while S_hat is coarse
 (Delta S about -6 dB when the gate opens); scaled (0.0031 for d = 2), the error reaches the
-numerical floor (-245 dB) within 1.5-2 s for d = 2, 3, 4.
+numerical floor (245 dB) within 1.5-2 s for d = 2, 3, 4. Gearbox (random speeds 500-1500 rpm,
+d = 2-4, bench/rig_delay.py): with the Newton step only capped at half the bound (0.2 kept),
+5 of 22 draws fell more than 3 dB below lock-step, two of them amplified (W at 3.5 x its
+lock-step norm within 16 frames, S_hat within 1.5 % at the controlled orders); scaled (and
+with the order guard aware of the delay, AdaptiveController), 70 of 71 within 3 dB
+(docs/HARDWARE.md). The price is the convergence: 2.0 s instead of 0.6 s at 500 rpm for d = 2.
 """
 
 from __future__ import annotations
@@ -47,12 +53,7 @@ def rig_adaptation(config: ControllerConfig, delay_frames: int, frame: int) -> d
     out: dict[str, Any] = {'s_hat_delay': int(delay_frames) * int(frame)}
     if config.method == 'modified' and config.q_control:
         out['delay_compensation'] = True
-    bound = delayed_gain_bound(delay_frames)
-    if config.w_step == 'newton':
-        if config.mu_w > bound / 2:
-            out['mu_w'] = bound / 2
-    else:
-        out['mu_w'] = config.mu_w * bound / 2
+    out['mu_w'] = config.mu_w * delayed_gain_bound(delay_frames) / 2
     return out
 
 

@@ -3,12 +3,14 @@ AdaptiveController: an order the model cannot control is switched off alone."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
 from anc_controller.fxlms import AdaptiveController, ControllerConfig
 from anc_controller.order_guard import OrderGuard
-from avc_common.fir import TapDelayLine, fir_apply
+from avc_common.fir import SampleDelay, TapDelayLine, fir_apply
 
 W1, W2 = 0.4, 1.1  # the two orders [rad/sample]
 N = 64  # frame
@@ -82,14 +84,16 @@ def _reversed_at_w2(s: np.ndarray) -> np.ndarray:
     return s_hat
 
 
-def _loop(fast: bool, guard: float, frames: int = 60) -> tuple[AdaptiveController, np.ndarray,
-                                                                 np.ndarray]:
+def _loop(fast: bool, guard: float, frames: int = 60, delay_frames: int = 0,
+          mu: float = 0.5) -> tuple[AdaptiveController, np.ndarray, np.ndarray]:
     rng = np.random.default_rng(7)
     s = rng.standard_normal((2, 2, 8))
-    cfg = ControllerConfig(method='fxlms', taps_w=1, taps_q=1, mu_w=0.5, gate=False,
+    cfg = ControllerConfig(method='fxlms', taps_w=1, taps_q=1, mu_w=mu, gate=False,
                            watchdog_factor=0.0, w_step='newton', newton_reg=1e-6,
-                           order_guard=guard, order_guard_hold=16)
+                           order_guard=guard, order_guard_hold=16,
+                           s_hat_delay=delay_frames * N)
     ctl = AdaptiveController(cfg, 4, 2, 2, 8, fixed_s_hat=_reversed_at_w2(s), fast=fast)
+    io = SampleDelay(2, delay_frames * N)  # a rig's I/O delay, modelled by s_hat_delay
     t = np.arange(frames * N)
     x_all = np.stack([np.cos(W1 * t), np.sin(W1 * t), np.cos(W2 * t), np.sin(W2 * t)], 1)
     d_all = np.stack([np.sin(W1 * t + 1) + 0.3 * np.cos(W2 * t),
@@ -99,7 +103,7 @@ def _loop(fast: bool, guard: float, frames: int = 60) -> tuple[AdaptiveControlle
     for f in range(frames):
         sl = slice(f * N, (f + 1) * N)
         y = ctl.control(x_all[sl]).y
-        e = d_all[sl] + fir_apply(plant.push(y), s)
+        e = d_all[sl] + fir_apply(plant.push(io.push(y)), s)
         ctl.update(e, e, e)
         e_all[sl] = e
     return ctl, x_all, e_all
@@ -128,3 +132,24 @@ def test_an_order_the_model_reverses_is_switched_off_alone() -> None:
     ctl_fast, _, e_fast = _loop(True, 4.0)
     np.testing.assert_allclose(e_fast, e, rtol=1e-8, atol=1e-10)
     assert ctl_fast.order_guard.events == ctl_np.order_guard.events
+
+
+def test_through_a_delay_the_guard_waits_for_the_drive_in_the_pipe() -> None:
+    """The same loop through an I/O delay of 2 frames (modelled, s_hat_delay = 2 N): the error
+    of a frame is made by the W of 2 frames before, so a baseline is measured only when the
+    order's W was zero in all of them, and a held order does not trip again on the line its old
+    drive still makes. The reversed order is held off, the other cancelled, both forms alike
+    (before: the baseline was taken with the old drive still acting, at the diverged level,
+    and the order was never switched off again: -20 dB at 16 f_m, the drive at 200 N, on the
+    gearbox at 500 rpm through the loopback rig)."""
+    d_lines = np.array([1.0 + 0.25, 0.09 + 1.0])
+    ctl, x, e = _loop(False, 4.0, frames=120, delay_frames=2, mu=0.15)
+    guarded = _orders(x, e, d_lines)
+    assert guarded[0] < 1e-3, guarded
+    assert guarded[1] < 4.0 * 4.0, guarded
+    assert {b for _, b in ctl.order_guard.events} == {1}
+    trips = [k for k, _ in ctl.order_guard.events]
+    assert all(b - a > 2 * N for a, b in itertools.pairwise(trips)), trips  # none while held
+    ctl_fast, _, e_fast = _loop(True, 4.0, frames=120, delay_frames=2, mu=0.15)
+    np.testing.assert_allclose(e_fast, e, rtol=1e-8, atol=1e-10)
+    assert ctl_fast.order_guard.events == ctl.order_guard.events

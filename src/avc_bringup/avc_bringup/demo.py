@@ -173,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
     if not gearbox:
         rows += [(f'{label}: diverged', diverged),
                  (f'{label}: attenuation (last 20 %, positive = reduced)',
-                  fmt_db(None if diverged else -metrics.attenuation_db(e, d)))]
+                  fmt_db(None if diverged else metrics.attenuation_db(e, d)))]
         t20 = None if diverged else metrics.time_to_db(e, d, cfg.fs)
         rows.append((f'{label}: time to 20 dB', 'never' if t20 is None else f'{t20 * 1e3:.1f} ms'))
     rows.append(('demo wall time', f'{time.perf_counter() - t_start:.1f} s'))

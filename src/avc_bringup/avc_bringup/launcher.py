@@ -138,6 +138,8 @@ class Graph:
     #: RunConfig fields the core parameters of the nodes are derived from
     #: (avc_bringup.graph_params), or None; consumed by :func:`apply_overrides`.
     run_config: dict[str, Any] | None = None
+    #: :func:`configure_rig` has adapted the nodes to the bridge's delay (once: it scales).
+    rig_adapted: bool = False
 
     def node(self, name: str) -> NodeSpec:
         """The node called ``name``.
@@ -381,8 +383,9 @@ def configure_rig(graph: Graph, explicit: Iterable[tuple[str, str]] = ()) -> Non
     from actuator_driver.backends import buffer_delay_frames
     from anc_controller.rig_delay import rig_adaptation
     plant = next((n for n in graph.nodes if n.name == 'plant'), None)
-    if plant is None or plant.executable != 'bridge_node':
+    if plant is None or plant.executable != 'bridge_node' or graph.rig_adapted:
         return
+    graph.rig_adapted = True
     keep = set(explicit)
     bridge = effective_parameters(plant)
     controllers = [n for n in graph.nodes if n.executable == 'controller_node']

@@ -1,7 +1,9 @@
 """Figures of merit of a run (pure numpy): attenuation, convergence time, divergence.
 
 All take the error e and the disturbance d (the error without control) as (T, K) arrays of the
-control phase (sample 0 = start of control) and average over the K sensors.
+control phase (sample 0 = start of control) and average over the K sensors. Attenuation is
+10 log10(P_d / P_e): positive = the vibration is reduced (until 2026-12-22 these functions
+returned 10 log10(P_e / P_d), and the sign differed between commands).
 """
 
 from __future__ import annotations
@@ -13,19 +15,21 @@ DIVERGENCE_FACTOR = 1000.0
 
 
 def attenuation_db(e: np.ndarray, d: np.ndarray, tail: float = 0.2) -> float:
-    """10 log10(mean e^2 / mean d^2) over the last ``tail`` fraction of the samples [dB]."""
+    """10 log10(mean d^2 / mean e^2) over the last ``tail`` fraction of the samples [dB]:
+    positive = reduced (the sign of every attenuation of the project)."""
     start = round(len(e) * (1.0 - tail))
     pe = float(np.mean(np.square(e[start:])))
     pd = float(np.mean(np.square(d[start:])))
     if pd == 0.0:
         return float('nan')
     if pe == 0.0:
-        return float('-inf')
-    return 10.0 * np.log10(pe / pd)
+        return float('inf')
+    return 10.0 * np.log10(pd / pe)
 
 
 def sliding_attenuation_db(e: np.ndarray, d: np.ndarray, window: int) -> np.ndarray:
-    """Attenuation over a sliding window of ``window`` samples, one value per window end [dB].
+    """Attenuation (positive = reduced) over a sliding window of ``window`` samples, one value
+    per window end [dB].
 
     Entry m covers samples m .. m + window - 1.
     """
@@ -34,12 +38,13 @@ def sliding_attenuation_db(e: np.ndarray, d: np.ndarray, window: int) -> np.ndar
     pe = ce[window:] - ce[:-window]
     pd = cd[window:] - cd[:-window]
     with np.errstate(divide='ignore', invalid='ignore'):
-        return 10.0 * np.log10(np.maximum(pe, 0.0) / pd)
+        return 10.0 * np.log10(pd / np.maximum(pe, 0.0))
 
 
-def time_to_db(e: np.ndarray, d: np.ndarray, fs: float, level_db: float = -20.0,
+def time_to_db(e: np.ndarray, d: np.ndarray, fs: float, level_db: float = 20.0,
                window_s: float = 0.01) -> float | None:
-    """First time [s] (window end) at which the sliding attenuation reaches ``level_db``.
+    """First time [s] (window end) at which the sliding attenuation reaches ``level_db``
+    (attenuation >= level_db, positive = reduced).
 
     None if it never does.
     """
@@ -47,7 +52,7 @@ def time_to_db(e: np.ndarray, d: np.ndarray, fs: float, level_db: float = -20.0,
     if len(e) < window:
         return None
     att = sliding_attenuation_db(e, d, window)
-    hits = np.flatnonzero(att <= level_db)
+    hits = np.flatnonzero(att >= level_db)
     return None if len(hits) == 0 else float((hits[0] + window) / fs)
 
 

@@ -179,8 +179,10 @@ class RunConfig:
                                adapt_after=self.preid_samples, **preset)
         if self.controller_options:
             cfg = dataclasses.replace(cfg, **self.controller_options)
-        # a rig's I/O delay, as the launcher configures a graph swapped to the bridge
-        rig = rig_adaptation(cfg, self.io_delay_frames, self.frame)
+        # a rig's I/O delay, as the launcher configures a graph swapped to the bridge (the
+        # run's own controller_options win, as a --set does there)
+        rig = {k: v for k, v in rig_adaptation(cfg, self.io_delay_frames, self.frame).items()
+               if k not in self.controller_options}
         return dataclasses.replace(cfg, **rig) if rig else cfg
 
     def identifier_config(self) -> IdentifierConfig:

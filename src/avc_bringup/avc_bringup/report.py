@@ -135,7 +135,7 @@ def make_report(bag_path: str | Path, out: str | Path | None = None) -> Path:
     md += ['## Error before/after', '', '![e vs d](error.png)', '']
     if d is not None:
         pre = run.preid_samples if run is not None else 0
-        att = -metrics.attenuation_db(e[pre:], d[pre:])
+        att = metrics.attenuation_db(e[pre:], d[pre:])
         md += [f'attenuation over the last 20 % of the run: **{att:.2f} dB** '
                '(10 log10 of mean d² / mean e², all error sensors; positive = reduced)', '']
     # -- spectra --------------------------------------------------------------------------

@@ -10,9 +10,8 @@ RunConfig defaults. ``--plant gearbox`` runs the project's gearbox configuration
 parameters. The generic options (--method, --duration, ...) replace the preset's values only
 when given. Exit status: 0; 2 for a bad option (one line on stderr); 3 if a gearbox run diverged.
 
-Sign convention: attenuation in dB is 10 log10(P_d / P_e), positive = the vibration is reduced.
-The JSON of the FIR run keeps its old key ``attenuation_db`` = 10 log10(e^2 / d^2) (negative =
-reduced) for compatibility and adds ``attenuation_db_reduced`` (positive = reduced).
+Sign convention: attenuation in dB is 10 log10(P_d / P_e), positive = the vibration is reduced,
+in the table and in the JSON (``attenuation_db``) alike.
 """
 
 from __future__ import annotations
@@ -451,11 +450,6 @@ def fmt_db(value: float | None) -> str:
     return 'n/a' if value is None else f'{value:.1f} dB'
 
 
-def _reduced(att: float | None) -> float | None:
-    """10 log10(d^2/e^2) from 10 log10(e^2/d^2): positive = reduced."""
-    return None if att is None else -att
-
-
 def result_rows(result: RunResult) -> list[tuple[str, Any]]:
     """The rows of the result table."""
     s = result.summary()
@@ -467,8 +461,8 @@ def result_rows(result: RunResult) -> list[tuple[str, Any]]:
                                                  f'{cfg.mu_w} / {cfg.mu_s} / {cfg.mu_q}'),
         ('taps / frame', f'{cfg.taps} / {cfg.frame}'), ('seed', cfg.seed),
         ('control time', f'{cfg.duration_s} s (+ {cfg.preid_s} s pre-identification)'),
-        ('attenuation (last 20 %, positive = reduced)', fmt_db(_reduced(s['attenuation_db']))),
-        ('time to -20 dB', 'never' if t20 is None else f'{t20 * 1e3:.1f} ms'),
+        ('attenuation (last 20 %, positive = reduced)', fmt_db(s['attenuation_db'])),
+        ('time to 20 dB attenuation', 'never' if t20 is None else f'{t20 * 1e3:.1f} ms'),
         ('Delta S (final)', fmt_db(s['delta_s_db'])),
         ('diverged', s['diverged']),
         ('Eq. 20 mu_max = 2/(P_x L)', s['mu_max_eq20']),
@@ -478,14 +472,8 @@ def result_rows(result: RunResult) -> list[tuple[str, Any]]:
 
 
 def fir_summary(result: RunResult) -> dict[str, Any]:
-    """The FIR run's JSON: RunResult.summary() plus ``attenuation_db_reduced``."""
-    s = result.summary()
-    out: dict[str, Any] = {}
-    for key, value in s.items():
-        out[key] = value
-        if key == 'attenuation_db':
-            out['attenuation_db_reduced'] = _reduced(value)
-    return out
+    """The FIR run's JSON: RunResult.summary() (attenuation_db positive = reduced)."""
+    return dict(result.summary())
 
 
 def _speed_text(cfg: RunConfig) -> str:

@@ -26,7 +26,7 @@ def test_simulate_writes_the_figures_and_parameters(tmp_path, capsys):
     for key in ('attenuation_db', 'time_to_20db_s', 'delta_s_db', 'diverged', 'params'):
         assert key in data
     assert data['params']['method'] == 'fxlms-true-s'
-    assert data['attenuation_db'] < -40.0
+    assert data['attenuation_db'] > 40.0
     assert data['diverged'] is False
 
 

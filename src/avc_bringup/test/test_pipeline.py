@@ -91,4 +91,4 @@ def test_coupled_2x2x2_converges():
                     plant_options={'primary': p, 'secondary': s})
     res = run(cfg, progress=False)
     assert res.e.shape == (5000, 2)
-    assert res.summary()['attenuation_db'] < -40.0
+    assert res.summary()['attenuation_db'] > 40.0

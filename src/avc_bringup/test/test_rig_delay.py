@@ -122,8 +122,7 @@ def test_the_delayed_gain_bound_and_the_step_rule() -> None:
     assert out == {'s_hat_delay': 200, 'delay_compensation': True,
                    'mu_w': pytest.approx(0.01 * math.sin(math.pi / 10))}
     newton = ControllerConfig(method='modified', w_step='newton', mu_w=0.2, taps_w=1, taps_q=1)
-    assert 'mu_w' not in rig_adaptation(newton, 2, 300)  # 0.2 < 0.618 / 2
-    assert rig_adaptation(newton, 6, 300)['mu_w'] == pytest.approx(delayed_gain_bound(6) / 2)
+    assert rig_adaptation(newton, 4, 300)['mu_w'] == pytest.approx(0.2 * math.sin(math.pi / 18))
     plain = ControllerConfig(method='eriksson', mu_w=0.01)
     assert 'delay_compensation' not in rig_adaptation(plain, 2, 100)
 
@@ -158,6 +157,10 @@ def test_the_launcher_adapts_a_graph_swapped_to_the_bridge() -> None:
     ctl, ident, plant = g.node('controller'), g.node('identifier'), g.node('plant')
     assert ctl.parameters['s_hat_delay'] == ident.parameters['s_hat_delay'] == 3 * 300
     assert ctl.parameters['delay_compensation'] is True
+    scaled = 0.2 * delayed_gain_bound(3) / 2
+    assert ctl.parameters['mu_w'] == pytest.approx(scaled)
+    launcher.apply_overrides(g)  # start_graph applies the overrides again: scaled once only
+    assert ctl.parameters['mu_w'] == pytest.approx(scaled)
     assert plant.parameters['num_references'] == ctl.parameters['num_references'] == 38
     # the user's own setting wins
     g = launcher.load_graph('gearbox')
@@ -168,3 +171,41 @@ def test_the_launcher_adapts_a_graph_swapped_to_the_bridge() -> None:
     g = launcher.load_graph('gearbox')
     launcher.apply_overrides(g, [], 2.0)
     assert g.node('controller').parameters['s_hat_delay'] == 0
+
+
+@pytest.mark.parametrize('fast', [False, True] if kernels.ENABLED else [False])
+def test_a_frame_not_identified_keeps_the_probe_aligned(fast: bool) -> None:
+    """Free-running, a frame may pass without identification (its error came in a burst): with
+    ``advance`` the probe lines move on by it and the next frames pair each error with the
+    probe that made it; skipping the frame instead pairs the next D samples (the bulk delay)
+    with the probe of a frame too early, which throws S_hat back (-45 to -6 dB here) until the
+    delay line holds only frames after the gap."""
+    rng = np.random.default_rng(9)
+    s_true = rng.standard_normal((1, 1, 6)) * 0.5
+    padded = np.zeros((1, 1, 16))
+    padded[..., :6] = s_true
+
+    def identify(advance: bool) -> float:
+        cfg = IdentifierConfig(taps=16, mu_s=0.05, probe='constant', probe_variance=1.0,
+                               use_q=False, gate=False, s_hat_delay=200, seed=4)
+        ident = OnlineIdentifier(cfg, 1, 1, fast=fast)
+        applied, hist = SampleDelay(1, 200), np.zeros((5, 1))
+        worst = -np.inf
+        for f in range(30):
+            v = ident.probe(100)
+            full = np.concatenate((hist, applied.push(v)))
+            e = np.convolve(full[:, 0], s_true[0, 0])[5:105, None]
+            hist = full[-5:]
+            if f == 20:  # this frame is not identified (its probe was driven)
+                if advance:
+                    ident.advance(v)
+                else:
+                    ident._pending = None  # nothing moves on
+                continue
+            ident.update(e, v)
+            if f > 20:
+                worst = max(worst, delta_s_db(padded, ident.s_hat))
+        return worst
+
+    assert identify(True) < -40.0
+    assert identify(False) > -15.0

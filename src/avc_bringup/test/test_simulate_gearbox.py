@@ -172,11 +172,11 @@ def test_fir_default_output_has_the_positive_attenuation(tmp_path, capsys):
     data = json.loads(path.read_text())
     defaults = json.loads(json.dumps(dataclasses.asdict(pipeline.RunConfig())))
     assert data['params'] == defaults  # the FIR defaults
-    assert data['attenuation_db'] < -200.0  # the old key, 10 log10(e^2/d^2), kept
-    assert data['attenuation_db_reduced'] == -data['attenuation_db']
+    assert data['attenuation_db'] > 200.0  # 10 log10(d^2/e^2): positive = reduced
+    assert 'attenuation_db_reduced' not in data
     (row,) = [line for line in table.splitlines() if line.startswith('attenuation')]
     assert row.split()[:6] == ['attenuation', '(last', '20', '%,', 'positive', '=']
-    assert row.endswith(f"{data['attenuation_db_reduced']:.1f} dB")
+    assert row.endswith(f"{data['attenuation_db']:.1f} dB")
     assert float(row.split()[-2]) > 200.0
 
 

@@ -37,12 +37,12 @@ def tail_attenuation(method: str, change: str, variance: float, seed: int = 0) -
 @pytest.mark.parametrize('variance', [0.001, 0.01, 0.1])
 def test_default_method_reconverges_after_a_path_change(change, variance) -> None:
     att = tail_attenuation('modified', change, variance)
-    assert att is not None and att <= -40.0, att
+    assert att is not None and att >= 40.0, att
 
 
 def test_plain_algorithm_fails_where_the_default_tracks() -> None:
     att = tail_attenuation('modified-plain', 'sign-flip', 0.01)
-    assert att is None or att > 0.0
+    assert att is None or att < 0.0
 
 
 # ------------------------------------------------------------------------------ the gearbox

@@ -483,6 +483,34 @@ class OnlineIdentifier:
                              f'{start + n}')
         return self._source[start:start + n]
 
+    def advance(self, v: np.ndarray) -> None:
+        """A frame whose errors are not identified (free-running: its error frame came in a
+        burst, or not at all) while its probe v (N, J) was driven: the probe lines move on by
+        it, so that the next frames pair each error with the probe that made it (with a bulk
+        delay D, skipping the frame instead pairs the next D samples with the probe of a frame
+        too early, and throws S_hat back until the delay line holds only later frames)."""
+        v = np.asarray(v, dtype=float)
+        if self._v_delay is not None:
+            v = self._v_delay.push(v)
+        n = len(v)
+        if self.fast:
+            if n != self._frame_n:
+                self._ve = kernels.fit_line(self._ve, self.config.taps - 1, n)
+                self._frame_n, self._e_shape, self._v_shape = n, (n, self.k), (n, self.j)
+            kernels.shift_in(self._ve, kernels.as_input(v))
+        else:
+            self._v_line.push(v)
+        self._pending = None
+
+    def restart_lines(self) -> None:
+        """Free-running: the probe history no longer continues (a resync after a gap, a
+        restarted peer): the probe lines restart from zero; S_hat and the gain are kept."""
+        if self._v_delay is not None:
+            self._v_delay.clear()
+        self._v_line.clear()
+        self._ve[...] = 0.0
+        self._pending = None
+
     @property
     def step_size(self) -> float:
         """The applied LMS step mu_s / (L_s sigma^2) (0 when the probe variance is 0)."""

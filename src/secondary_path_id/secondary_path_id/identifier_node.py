@@ -140,6 +140,10 @@ class IdentifierNode(AvcNode):
                 # probe was never driven)
                 self.counters['probe_missing' if v is None else 'updates_unpaced'] += 1
                 self._probes.clear()  # (another numbering's, or lost frames')
+                if v is None:
+                    self.core.restart_lines()  # the probe history does not continue
+                else:  # the frame passed without its probe reaching the actuators: the lines
+                    self.core.advance(np.zeros_like(v))  # move on by it (bulk delay aligned)
                 nxt = k0 + self.n
                 self._publish_probe(nxt)
                 self.pub_estimate.publish(secondary_path_to_cdr(self.core.s_hat, nxt, self.fs))
