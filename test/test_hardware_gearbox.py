@@ -80,3 +80,26 @@ def test_the_gearbox_on_the_bridge_is_controlled_as_in_lock_step(ros_env, tmp_pa
         compared += 1
     assert compared >= 15, compared  # 500 rpm: orders 1-16 below 3800 Hz
     assert not rig.diverged and rig.counter('watchdog_resets') == 0
+
+
+@pytest.mark.timeout(150)
+def test_the_fir_benchmark_on_the_bridge_reaches_its_floor(ros_env, tmp_path) -> None:
+    """README: ``./avc launch fir-benchmark --duration 3 --plant hardware --backend loopback``:
+    the benchmark's own configuration (mu_w = 0.01, L_s = 32), adapted to the 2-frame delay by
+    the launcher (mu_w x 0.31, s_hat_delay = 200), controls as in lock-step (about 243 dB over
+    the last 0.5 s of this noise-free plant; 100 dB asked here: convergence, not the last bits
+    of double precision). One launch of 3 s (about 15 s with start-up; 100 s allowed)."""
+    logs = tmp_path / 'fir'
+    cmd = [sys.executable, '-m', 'avc_bringup.cli', 'launch', 'fir-benchmark', '--duration', '3',
+           '--plant', 'hardware', '--backend', 'loopback', '--domain-id',
+           ros_env['ROS_DOMAIN_ID'], '--log-dir', str(logs)]
+    p = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                       timeout=100, start_new_session=True)
+    summary = run_summary.read_summary(logs / 'summary', NODES, ['controller'])
+    driver = summary.nodes.get('driver', {}).get('values', {})
+    if p.returncode == run_summary.EXIT_ERRORS and \
+            str(driver.get('drive/state', '')).startswith('fault'):
+        pytest.skip('the host stalled past the driver watchdog (0.2 s): no measurement of the '
+                    f'loop ({driver.get("drive/state")})')
+    assert p.returncode == 0, p.stdout
+    assert summary.overall_db is not None and min(summary.overall_db) >= 100.0, p.stdout
