@@ -424,6 +424,11 @@ class BridgeNode(AvcNode):
         return values
 
 
+#: The config dataclasses whose fields this node declares as its ROS parameters (the
+#: launcher checks --set and params files against them before anything starts).
+PARAMETER_CONFIGS = (BridgeNodeConfig, GmaConfig)
+
+
 def main(args: list[str] | None = None) -> None:
     """Entry point ``bridge_node``."""
     sys.exit(run_node(BridgeNode, args))

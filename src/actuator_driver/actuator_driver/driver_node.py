@@ -403,6 +403,11 @@ class DriverNode(AvcNode, LifecycleNode):
         return super().diagnostic_level()
 
 
+#: The config dataclasses whose fields this node declares as its ROS parameters (the
+#: launcher checks --set and params files against them before anything starts).
+PARAMETER_CONFIGS = (DriverNodeConfig, DriveConfig, GmaConfig)
+
+
 def main(args: list[str] | None = None) -> None:
     """Entry point ``driver_node``."""
     sys.exit(run_node(DriverNode, args))

@@ -313,6 +313,11 @@ class ControllerNode(AvcNode):
         return values
 
 
+#: The config dataclasses whose fields this node declares as its ROS parameters (the
+#: launcher checks --set and params files against them before anything starts).
+PARAMETER_CONFIGS = (ControllerNodeConfig, ControllerConfig)
+
+
 def main(args: list[str] | None = None) -> None:
     """Entry point ``controller_node``."""
     sys.exit(run_node(ControllerNode, args))

@@ -140,6 +140,8 @@ class Graph:
     run_config: dict[str, Any] | None = None
     #: :func:`configure_rig` has adapted the nodes to the bridge's delay (once: it scales).
     rig_adapted: bool = False
+    #: (node, parameter) pairs set with ``--set`` (:func:`apply_overrides`).
+    explicit: set[tuple[str, str]] = dataclasses.field(default_factory=set)
 
     def node(self, name: str) -> NodeSpec:
         """The node called ``name``.
@@ -487,7 +489,10 @@ def apply_overrides(graph: Graph, sets: Iterable[str] = (), duration: float | No
         for spec in targets:
             spec.parameters[pname] = value
             explicit.add((spec.name, pname))
-    configure_rig(graph, explicit)
+        if node == '*':
+            explicit.add(('*', pname))  # (the nodes that do not declare it ignore it)
+    graph.explicit |= explicit
+    configure_rig(graph, graph.explicit)
     if duration is not None:
         if duration < 0:
             raise GraphError(f'--duration must be >= 0 s, got {duration}')
@@ -867,6 +872,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         graph = load_graph(args.graph)
         apply_overrides(graph, args.sets, args.duration, args.runs, args.plant, args.backend)
+        from avc_bringup.param_check import check_graph
+        problems = check_graph(graph, graph.explicit)
+        if problems:
+            for line in problems:
+                say(f'error: {line}')
+            say(f'nothing started: {len(problems)} bad parameter(s)')
+            return 2
         if args.print_only:
             for spec in graph.nodes:
                 pin = [] if args.no_pin else taskset_prefix(spec)

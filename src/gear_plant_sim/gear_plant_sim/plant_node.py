@@ -434,6 +434,11 @@ class PlantNode(AvcNode):
         return values
 
 
+#: The config dataclasses whose fields this node declares as its ROS parameters (the
+#: launcher checks --set and params files against them before anything starts).
+PARAMETER_CONFIGS = (PlantNodeConfig,)
+
+
 def main(args: list[str] | None = None) -> None:
     """Entry point ``plant_node``."""
     sys.exit(run_node(PlantNode, args))

@@ -176,6 +176,11 @@ class IdentifierNode(AvcNode):
                               's_hat_norm': float(np.linalg.norm(self.core.s_hat))})
 
 
+#: The config dataclasses whose fields this node declares as its ROS parameters (the
+#: launcher checks --set and params files against them before anything starts).
+PARAMETER_CONFIGS = (IdentifierNodeConfig, IdentifierConfig)
+
+
 def main(args: list[str] | None = None) -> None:
     """Entry point ``identifier_node``."""
     sys.exit(run_node(IdentifierNode, args))
