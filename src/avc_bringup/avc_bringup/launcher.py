@@ -375,10 +375,13 @@ CHANNEL_COUNTS = ('num_references', 'num_actuators', 'num_errors')
 
 def configure_rig(graph: Graph, explicit: Iterable[tuple[str, str]] = ()) -> None:
     """A graph whose plant is the hardware bridge: its channel counts I/J/K are the
-    controller's, and the controller's and the identifier's model of the secondary path gets
-    the backend's buffering as a bulk delay, ``s_hat_delay`` = d N samples, d from
-    :func:`actuator_driver.backends.buffer_delay_frames` (a lower bound of the rig's I/O
-    delay; a device's converter latency on top is left to S_hat's taps; docs/HARDWARE.md).
+    controller's, and the controller and the identifier are adapted to the backend's buffering
+    of d frames (:func:`actuator_driver.backends.buffer_delay_frames`, a lower bound of the
+    rig's I/O delay; a device's converter latency on top is left to S_hat's taps) as
+    :func:`anc_controller.rig_delay.rig_adaptation` says: the bulk delay ``s_hat_delay`` = d N
+    of their model of the path, ``delay_compensation`` and the W step (docs/HARDWARE.md).
+    Once per graph (``Graph.rig_adapted``: the step is scaled, and start_graph applies the
+    overrides again).
 
     :param explicit: (node, parameter) pairs the user set (``--set``): those are kept.
     """

@@ -83,7 +83,7 @@ class AvcNode(Node):
             self.trace = TopicTrace(self)
         self.exit_code: int | None = None
         self.counters: Counter[str] = Counter()
-        #: ERROR messages of the run (report_error, refused parameters): the run summary's
+        #: ERROR messages of the run (report_error, refused parameters), for the run summary
         self.errors: list[str] = []
         #: plant-side nodes: the end of the run's e and d, for the run summary (run_tail)
         self.run_tail: RunTail | None = None
