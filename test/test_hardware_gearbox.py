@@ -16,8 +16,11 @@ time after its 50-frame handshake (~8 s); with start-up (kernels loaded, discove
 on a loaded machine) each launch takes well under 50 s (110 s allowed), and the test's bound
 is 300 s for both.
 A host stall longer than the driver's watchdog timeout (0.2 s) trips the latched watchdog and
-the drive is zero from then on: the launch then exits 3 (an ERROR: the driver faulted) and the
-run is no measurement of the loop; the test says so and repeats it once.
+the drive is zero from then on (the launch exits 3: the driver faulted); a host late for more
+than a tenth of the 30 ms frames leaves the drive held or zero there (measured on this VM when
+it was slow: 60-168 of 234 missed, lock-step p99 round trip 19 ms against 11 ms). Either run
+is no measurement of the loop: the test says so and repeats it once, and skips, saying why,
+if the second is none either.
 """
 
 from __future__ import annotations
@@ -45,15 +48,33 @@ def launch(tmp_path: Path, domain: str, tag: str, *extra: str) -> tuple[int, str
     return p.returncode, p.stdout, logs
 
 
-def measured(tmp_path: Path, domain: str, tag: str, *extra: str) -> run_summary.RunSummary:
-    rc, out, logs = launch(tmp_path, domain, tag, *extra)
-    summary = run_summary.read_summary(logs / 'summary', NODES, ['controller'])
+FRAMES = 234  # 7.02 s of 300 samples
+#: More missed drive frames than this (the host late for the 30 ms frame) and the bridge's run
+#: is no measurement of the loop: the drive was held or zero in a tenth of it.
+MISSED_MAX = FRAMES // 10
+
+
+def _no_measurement(rc: int, summary: run_summary.RunSummary) -> str | None:
     driver = summary.nodes.get('driver', {}).get('values', {})
     if rc == run_summary.EXIT_ERRORS and str(driver.get('drive/state', '')).startswith('fault'):
-        print(f'\n{tag}: the host stalled past the watchdog (driver faulted): no measurement, '
-              'repeated once')
-        rc, out, logs = launch(tmp_path, domain, tag + '-again', *extra)
+        return f'the host stalled past the driver watchdog ({driver.get("drive/state")})'
+    missed = summary.nodes.get('plant', {}).get('values', {}).get('missed_frames', 0)
+    if missed > MISSED_MAX:
+        return f'{missed} of {FRAMES} drive frames missed (the host was late)'
+    return None
+
+
+def measured(tmp_path: Path, domain: str, tag: str, *extra: str) -> run_summary.RunSummary:
+    for attempt in ('', '-again'):
+        rc, out, logs = launch(tmp_path, domain, tag + attempt, *extra)
         summary = run_summary.read_summary(logs / 'summary', NODES, ['controller'])
+        why = _no_measurement(rc, summary)
+        if why is None:
+            break
+        print(f'\n{tag}{attempt}: no measurement of the loop: {why}')
+    else:
+        pytest.skip(f'{tag}: twice no measurement of the loop ({why}): a machine too busy for '
+                    'a free-running rig of 30 ms frames')
     assert rc == 0, out
     assert 'overall attenuation (last 0.5 s, sensors s3/s4)' in out, out
     assert '--duration 6 s rounded up to 6.02 s' in out, out

@@ -352,7 +352,9 @@ class BridgeNode(AvcNode):
         self.counters['frames'] += 1
         self.pub_clock.publish(Clock(clock=stamp(self.frame * self.n, self.fs)))
         if self.frame % self.monitor_decimation == 0:
-            self.monitor(self._power(e, frame.disturbance))
+            values = self._power(e, frame.disturbance)
+            self.monitor(values)
+            self.write_status({**values, 'sim_s': self.frame * self.n / self.fs})
 
     def _power(self, e: np.ndarray, d: np.ndarray | None) -> dict[str, float]:
         e2 = float(np.mean(e * e))

@@ -15,7 +15,8 @@ order table of each segment, the run's parameters and timing, the bag path, whet
 equals the in-process pipeline, and the acceptance of issue 14 (overall >= 15 dB, every fully
 controlled order >= 20 dB, converged within 2 s) and of issue 4 (f_m / 2 f_m / 3 f_m >= 20 /
 30 / 20 dB). ``--json PATH`` writes the figures. Exit status: 0, or 1 if the graph failed or
-differs from the pipeline, or 3 if it ran but missed an acceptance.
+differs from the pipeline, 3 if it ran but missed an acceptance (the FIR benchmark: diverged),
+5 if the FIR benchmark was not controlled (< 1 dB, avc_bringup.run_summary's rule).
 
 ``--plant fir-benchmark`` runs the paper's FIR benchmark (Eq. 18) instead (the earlier demo).
 """
@@ -35,6 +36,7 @@ import numpy as np
 from avc_bringup import metrics
 from avc_bringup.graph_params import whole_frames
 from avc_bringup.pipeline import METHODS, PLANTS, RunConfig, run
+from avc_bringup.run_summary import EXIT_NO_CONTROL, NO_CONTROL_DB
 from avc_bringup.simulate import fmt_db, format_table
 
 #: Issue 4's minimum attenuation [dB] at f_m, 2 f_m, 3 f_m.
@@ -60,7 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help='gearbox: speed step TIME_S:RPM from the start of control, "none" for '
                    'none (default 2.0:1000)')
     p.add_argument('--probe-variance', type=float, default=None,
-                   help='probe variance (default: gearbox preset 100 N^2, fir 0.01)')
+                   help='probe variance (default: gearbox preset 100 N^2, fir 0.001 as the '
+                   'fir-benchmark graph and simulate)')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--name', default=None,
                    help='bag name: the run is recorded in bags/NAME/ (default demo-PLANT-TIME)')
@@ -82,7 +85,7 @@ def make_config(args: argparse.Namespace) -> RunConfig:
     if args.plant == 'fir-benchmark':
         cfg = RunConfig(method=args.method, duration_s=args.duration or 1.0,
                         frame=args.frame or 100, seed=args.seed,
-                        probe_variance=0.01 if args.probe_variance is None
+                        probe_variance=RunConfig.probe_variance if args.probe_variance is None
                         else args.probe_variance)
         return whole_frames(cfg)
     from avc_bringup.presets import gearbox_run_config
@@ -179,7 +182,12 @@ def main(argv: list[str] | None = None) -> int:
     rows.append(('demo wall time', f'{time.perf_counter() - t_start:.1f} s'))
     if not gearbox:
         print(format_table(rows))
-        return 3 if diverged and status == 0 else status
+        if status == 0 and diverged:
+            return 3
+        if status == 0 and metrics.attenuation_db(e, d) < NO_CONTROL_DB:
+            print(f'{label}: did not control (attenuation < {NO_CONTROL_DB:g} dB)')
+            return EXIT_NO_CONTROL
+        return status
     from avc_bringup import gearbox_report as gr
     report = gr.gearbox_report(cfg, result)
     ok, fails = gr.acceptance(report)

@@ -802,6 +802,41 @@ def start_graph(description: str | Path | Mapping[str, Any] | Graph,
     return handle
 
 
+class StatusLine:
+    """One line every ``every_s`` while a launch runs, from the plant side's status file
+    (avc_common.node_base.AvcNode.write_status): simulated time, real-time factor since the
+    last line, attenuation over the last monitor window (all error sensors, positive =
+    reduced), missed frames."""
+
+    def __init__(self, folder: Path, every_s: float) -> None:
+        self.folder, self.every_s = folder, every_s
+        self._next = time.monotonic() + every_s
+        self._last: tuple[float, float] | None = None  # (sim_s, wall_s)
+
+    def poll(self) -> None:
+        """Print the line when it is due (and the plant side has written a status)."""
+        now = time.monotonic()
+        if self.every_s <= 0 or now < self._next:
+            return
+        self._next = now + self.every_s
+        import json
+        for path in sorted(self.folder.glob('*.status.json')):
+            try:
+                st = json.loads(path.read_text())
+            except (OSError, ValueError):
+                continue
+            sim, wall = float(st.get('sim_s', 0.0)), float(st.get('wall_s', now))
+            rtf = ''
+            if self._last is not None and wall > self._last[1]:
+                rtf = f', real-time factor {(sim - self._last[0]) / (wall - self._last[1]):.2f}'
+            self._last = (sim, wall)
+            att = st.get('attenuation_db')
+            att_text = 'n/a' if att is None else f'{att:.1f} dB'
+            say(f'status: {sim:.2f} s simulated{rtf}, attenuation {att_text} (last monitor '
+                f'window, positive = reduced), missed frames {st.get("missed_frames", 0)}')
+            return
+
+
 def report_run(handle: GraphHandle, node_status: int) -> int:
     """Print the run's result from the nodes' summaries (avc_bringup.run_summary) and return
     the launch's exit status: ``node_status`` if a node failed, else the summary's verdict."""
@@ -840,6 +875,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--backend', default=None, metavar='NAME',
                    help='the bridge backend with --plant hardware: loopback, portaudio, nidaqmx')
     p.add_argument('--log-dir', default=None, help='directory for the per-node log files')
+    p.add_argument('--status-every', type=float, default=5.0, metavar='S',
+                   help='print a status line (simulated time, real-time factor, attenuation, '
+                   'missed frames) every S seconds of wall time; 0: none')
     p.add_argument('--timeout', type=float, default=None,
                    help='wall-clock limit [s]: stop the graph and fail when it is exceeded')
     p.add_argument('--record', nargs='?', const='', default=None, metavar='NAME',
@@ -914,8 +952,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     t0 = time.monotonic()
+    status_line = StatusLine(handle.log_dir / 'summary', args.status_every)
     try:
         while handle.poll() is None:
+            status_line.poll()
             if stop_requested:
                 say('stopping (signal)')
                 handle.stop('interrupted')

@@ -41,3 +41,15 @@ def test_simulate_refuses_bad_options_with_a_message(args, message, capsys):
         simulate.main([*args, '--no-progress'])
     assert exc.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def test_the_fir_demo_says_when_it_did_not_control(capsys):
+    """`demo --plant fir-benchmark` (in process here): the benchmark's own probe variance
+    controls (exit 0); sigma^2 = 0.01 at N = 100 leaves W at zero for the whole second, and
+    the demo says so and exits 5 (it printed 0.0 dB and exited 0)."""
+    from avc_bringup import demo
+    assert demo.main(['--plant', 'fir-benchmark', '--in-process']) == 0
+    assert 'did not control' not in capsys.readouterr().out
+    assert demo.main(['--plant', 'fir-benchmark', '--in-process',
+                      '--probe-variance', '0.01']) == 5
+    assert 'in-process: did not control (attenuation < 1 dB)' in capsys.readouterr().out

@@ -109,3 +109,24 @@ def test_without_a_controller_or_a_disturbance_nothing_is_claimed(tmp_path: Path
     s = rs.read_summary(tmp_path, NODES, ['controller'])
     assert s.overall_db is None and rs.exit_status(s, 0)[0] == 0
     assert 'not known' in rs.format_summary(s)[0]
+
+
+def test_the_status_line_reads_the_plant_sides_status(tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    from avc_bringup.launcher import StatusLine
+    line = StatusLine(tmp_path, 1.0)
+    line._next = 0.0
+    line.poll()  # no status file yet: nothing printed
+    assert capsys.readouterr().err == ''
+    (tmp_path / 'plant.status.json').write_text(json.dumps(
+        {'sim_s': 2.0, 'wall_s': 10.0, 'attenuation_db': 15.26, 'missed_frames': 3}))
+    line._next = 0.0
+    line.poll()
+    (tmp_path / 'plant.status.json').write_text(json.dumps(
+        {'sim_s': 6.0, 'wall_s': 12.0, 'attenuation_db': 16.0, 'missed_frames': 3}))
+    line._next = 0.0
+    line.poll()
+    err = capsys.readouterr().err.splitlines()
+    assert err[0] == ('[launch] status: 2.00 s simulated, attenuation 15.3 dB (last monitor '
+                      'window, positive = reduced), missed frames 3')
+    assert 'real-time factor 2.00' in err[1]

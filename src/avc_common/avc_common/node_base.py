@@ -87,6 +87,7 @@ class AvcNode(Node):
         self.errors: list[str] = []
         #: plant-side nodes: the end of the run's e and d, for the run summary (run_tail)
         self.run_tail: RunTail | None = None
+        self._status_at = -math.inf  # wall time of the last write_status
         self.monitor_decimation = monitor_decimation
         self.status_message = 'starting'
         self.peers_ready = False
@@ -330,6 +331,25 @@ class AvcNode(Node):
         """Log an ERROR and keep it for the run summary (a run with one does not succeed)."""
         self.get_logger().error(message)
         self.errors.append(message)
+
+    def write_status(self, values: dict[str, Any], period_s: float = 1.0) -> None:
+        """With ``AVC_SUMMARY_DIR`` set: ``<dir>/<node>.status.json`` = ``values`` plus the
+        wall time, at most once per ``period_s`` (replaced atomically; the launcher's status
+        line reads it while the run goes on)."""
+        folder = os.environ.get(SUMMARY_ENV)
+        now = time.monotonic()
+        if not folder or now - self._status_at < period_s:
+            return
+        self._status_at = now
+        import json
+        path = os.path.join(folder, f'{self.get_name()}.status.json')
+        try:
+            os.makedirs(folder, exist_ok=True)
+            with open(path + '.tmp', 'w') as f:
+                json.dump({**values, 'wall_s': now}, f)
+            os.replace(path + '.tmp', path)
+        except OSError:
+            pass  # a status line is a convenience: never the run's failure
 
     def run_facts(self) -> dict[str, Any]:
         """Facts for the run summary's tail file (override: a gearbox's f_m and orders)."""

@@ -363,7 +363,9 @@ class PlantNode(AvcNode):
         self._power.add(out.error, out.disturbance)
         self.run_tail.push(out.error, out.disturbance)
         if self.frame % self.monitor_decimation == 0:
-            self.monitor({**self._power.pop(), 'missed_frames': self.counters['missed_frames']})
+            values = {**self._power.pop(), 'missed_frames': self.counters['missed_frames']}
+            self.monitor(values)
+            self.write_status({**values, 'sim_s': self.frame * self.n / self.fs})
         if self.num_frames and self.frame >= self.num_frames:
             self._complete()
         else:
