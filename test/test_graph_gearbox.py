@@ -171,7 +171,7 @@ def test_demo_config_and_segments() -> None:
     assert segments(cfg, cfg.control_samples) == [(500.0, 0, 20000), (1000.0, 20000, 40100)]
     fir = demo.make_config(demo.build_parser().parse_args(['--plant', 'fir-benchmark']))
     assert (fir.plant, fir.frame, fir.duration_s, fir.probe_variance) == \
-        ('fir-benchmark', 100, 1.0, 0.01)
+        ('fir-benchmark', 100, 1.0, 0.001)  # the FIR graph's and simulate's probe
 
 
 @pytest.mark.timeout(240)
