@@ -109,11 +109,33 @@ def make_config(args: argparse.Namespace) -> RunConfig:
     return whole_frames(gearbox_run_config(**over))
 
 
+def checked_config(args: argparse.Namespace) -> RunConfig:
+    """:func:`make_config`, every value checked before anything runs (the run's fields, the
+    controller's and the identifier's declared ranges, the simulated time's cap).
+
+    :raises ValueError: naming the bad value.
+    """
+    from avc_bringup.simulate import MAX_SIMULATED_S
+    from avc_common.config import validate
+    if args.duration is not None and not 0 < args.duration <= MAX_SIMULATED_S:
+        raise ValueError(f'--duration {args.duration:g}: must be > 0 and at most '
+                         f'{MAX_SIMULATED_S:g} s (the cap on simulated time)')
+    cfg = make_config(args)
+    cfg.validate()
+    validate(cfg.controller_config())
+    validate(cfg.identifier_config())
+    return cfg
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the demo; print the table; exit non-zero if the graph failed."""
     args = build_parser().parse_args(argv)
     os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
-    cfg = make_config(args)
+    try:
+        cfg = checked_config(args)
+    except ValueError as err:  # (ConfigError is a ValueError)
+        print(f'avc demo: error: {err}', file=sys.stderr)
+        return 2
     gearbox = cfg.plant == 'gearbox'
     rows: list[tuple[str, object]] = [
         ('plant', cfg.plant), ('method', cfg.method),

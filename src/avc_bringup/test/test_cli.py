@@ -53,3 +53,16 @@ def test_the_fir_demo_says_when_it_did_not_control(capsys):
     assert demo.main(['--plant', 'fir-benchmark', '--in-process',
                       '--probe-variance', '0.01']) == 5
     assert 'in-process: did not control (attenuation < 1 dB)' in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(('argv', 'words'), [
+    (['--duration', '-1'], '--duration -1: must be > 0'),
+    (['--duration', '1e9'], 'at most 600 s'),
+    (['--probe-variance', '-1'], "'probe_variance' = -1.0 is outside the allowed range"),
+    (['--plant', 'fir-benchmark', '--probe-variance', '-1'], "'probe_variance' = -1.0"),
+])
+def test_the_demo_refuses_bad_input_in_one_line(argv, words, capsys):
+    from avc_bringup import demo
+    assert demo.main([*argv, '--in-process']) == 2
+    err = capsys.readouterr().err
+    assert 'Traceback' not in err and len(err.strip().splitlines()) == 1 and words in err, err
