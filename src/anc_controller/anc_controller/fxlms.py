@@ -873,9 +873,7 @@ class AdaptiveController:
     def _compensated(self, e_w: np.ndarray, xf_win: np.ndarray) -> np.ndarray:
         """The error of the present W (delay_compensation): e_w - S_hat * y + W * x', with
         x' the frame's (N, K J I, L_w) filtered-reference window."""
-        n = len(e_w)
-        w_xf = xf_win.reshape(n * self.k, -1) @ self._w2.reshape(-1)
-        return e_w - self._s_y + w_xf.reshape(n, self.k)
+        return e_w - self._s_y + self._w_response(xf_win)
 
     def _newton_step(self, xf2: np.ndarray, eps: np.ndarray, x: np.ndarray,
                      zero: np.ndarray | None, e_obs: np.ndarray) -> None:
@@ -1010,10 +1008,15 @@ class AdaptiveController:
         S_hat if it held (sum over j, i, l of W[j, i, l] xf[k, j, i](n - l)), and whether W
         was zero, for the level meter. ``xf``: the frame's (N, K J I, L_w) filtered-reference
         window."""
+        self._z_w = self._w_response(xf)
+        self._w_idle = not np.any(self.w)
+
+    def _w_response(self, xf: np.ndarray) -> np.ndarray:
+        """(N, K): sum over j, i, l of W[j, i, l] xf[k, j, i](n - l), the response of the
+        present W through S_hat, from the frame's (N, K J I, L_w) filtered-reference window."""
         n_ji = self.j * self.i
         xf4 = xf.reshape(len(xf), self.k, n_ji, -1)
-        self._z_w = np.einsum('nkcl,cl->nk', xf4, self.w.reshape(n_ji, -1))
-        self._w_idle = not np.any(self.w)
+        return np.einsum('nkcl,cl->nk', xf4, self.w.reshape(n_ji, -1))
 
     def _rescale(self, rho: float) -> None:
         """The loop gain is now rho: W was designed for the old one, and y / rho_new * rho_old

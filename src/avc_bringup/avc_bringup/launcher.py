@@ -353,18 +353,11 @@ def effective_parameters(spec: NodeSpec) -> dict[str, Any]:
     """The parameters a node will start with: its params files in order (the ``/**`` section
     and the node's own, by name), then its inline parameters (which win, as on the command
     line). Unreadable files contribute nothing (the node itself reports them)."""
+    from avc_bringup.param_check import node_sections
     out: dict[str, Any] = {}
     for path in spec.params:
-        try:
-            doc = yaml.safe_load(Path(path).read_text()) or {}
-        except (OSError, yaml.YAMLError):
-            continue
-        if not isinstance(doc, dict):
-            continue
-        for key, section in doc.items():
-            if (key == '/**' or str(key).rstrip('/').rsplit('/', 1)[-1] == spec.name) and \
-                    isinstance(section, dict):
-                out.update(section.get('ros__parameters') or {})
+        for _own, params in node_sections(path, spec.name):
+            out.update(params)
     out.update(spec.parameters)
     return out
 

@@ -68,16 +68,21 @@ def declared(package: str, executable: str) -> dict[str, tuple[type, dataclasses
     return {f.name: (cls, f) for cls in configs for f in parameter_fields(cls)}
 
 
-def _file_sections(path: Path) -> list[tuple[str, dict[str, Any]]]:
+def node_sections(path: str | Path, node: str) -> list[tuple[bool, dict[str, Any]]]:
+    """The ``ros__parameters`` sections of a params file that a node called ``node`` reads, in
+    file order, as (the node's own section by name, else the shared ``/**``; its parameters),
+    the YAML read as rcl reads it. An unreadable file gives none (the node reports it)."""
     try:
         doc = yaml.load(Path(path).read_text(), Loader=_RclLoader) or {}
     except (OSError, yaml.YAMLError):
-        return []  # the node reports an unreadable file itself
+        return []
     out = []
     if isinstance(doc, dict):
         for key, section in doc.items():
-            if isinstance(section, dict) and isinstance(section.get('ros__parameters'), dict):
-                out.append((str(key), section['ros__parameters']))
+            own = str(key).rstrip('/').rsplit('/', 1)[-1] == node
+            if (key == '/**' or own) and isinstance(section, dict) and \
+                    isinstance(section.get('ros__parameters'), dict):
+                out.append((own, section['ros__parameters']))
     return out
 
 
@@ -92,10 +97,10 @@ def _value_error(cls: type, f: dataclasses.Field, value: Any) -> str | None:
     return None
 
 
-def _unknown(node: str, name: str, known: dict[str, Any], where: str) -> str:
+def _hint(name: str, known: Any) -> str:
+    """'; did you mean X?' with the declared name closest to ``name``, or ''."""
     close = difflib.get_close_matches(name, sorted(known), n=1)
-    hint = f"; did you mean {close[0]!r}?" if close else ''
-    return f"{where}: node {node!r} has no parameter {name!r}{hint}"
+    return f'; did you mean {close[0]!r}?' if close else ''
 
 
 def check_graph(graph: Any, explicit: set[tuple[str, str]] = frozenset()) -> list[str]:
@@ -114,10 +119,7 @@ def check_graph(graph: Any, explicit: set[tuple[str, str]] = frozenset()) -> lis
         if table is None:
             continue
         for path in spec.params:
-            for key, params in _file_sections(path):
-                own = key.rstrip('/').rsplit('/', 1)[-1] == spec.name
-                if key != '/**' and not own:
-                    continue
+            for own, params in node_sections(path, spec.name):
                 for name, value in params.items():
                     if name in ROS_PARAMETERS:
                         continue
@@ -128,11 +130,11 @@ def check_graph(graph: Any, explicit: set[tuple[str, str]] = frozenset()) -> lis
                             if msg:
                                 problems.append(f'{where}, node {spec.name!r}: {msg}')
                     elif own:
-                        problems.append(_unknown(spec.name, name, table, where))
+                        problems.append(f'{where}: node {spec.name!r} has no parameter '
+                                        f'{name!r}{_hint(name, table)}')
                     elif name not in anywhere:
-                        close = difflib.get_close_matches(name, sorted(anywhere), n=1)
-                        hint = f'; did you mean {close[0]!r}?' if close else ''
-                        problems.append(f'{where}: no node has a parameter {name!r}{hint}')
+                        problems.append(f'{where}: no node has a parameter {name!r}'
+                                        f'{_hint(name, anywhere)}')
         for name, value in spec.parameters.items():
             where = '--set' if (spec.name, name) in explicit else 'graph parameter'
             if name in ROS_PARAMETERS:
@@ -140,12 +142,11 @@ def check_graph(graph: Any, explicit: set[tuple[str, str]] = frozenset()) -> lis
             if name not in table:
                 if ('*', name) in explicit:  # --set '*.NAME': for the nodes that declare it
                     if not any(name in (t or {}) for t in tables.values()):
-                        close = difflib.get_close_matches(name, sorted(anywhere), n=1)
-                        hint = f'; did you mean {close[0]!r}?' if close else ''
                         problems.append(f"--set '*.{name}': no node of the graph has a "
-                                        f'parameter {name!r}{hint}')
+                                        f'parameter {name!r}{_hint(name, anywhere)}')
                     continue
-                problems.append(_unknown(spec.name, name, table, where))
+                problems.append(f'{where}: node {spec.name!r} has no parameter {name!r}'
+                                f'{_hint(name, table)}')
                 continue
             msg = _value_error(*table[name], value)
             if msg:
@@ -153,4 +154,4 @@ def check_graph(graph: Any, explicit: set[tuple[str, str]] = frozenset()) -> lis
     return list(dict.fromkeys(problems))  # a shared file's problem once
 
 
-__all__ = ['ROS_PARAMETERS', 'check_graph', 'declared']
+__all__ = ['ROS_PARAMETERS', 'check_graph', 'declared', 'node_sections']

@@ -65,12 +65,13 @@ class RunSummary:
                 if doc.get('level') == 'ERROR' and not doc.get('errors')]
         return out
 
-    def counter(self, suffix: str) -> int:
-        """The sum over the nodes of every diagnostic value whose name ends with ``suffix``."""
+    def counter(self, suffix: str = '', contains: str = '') -> int:
+        """The sum over the nodes of every numeric diagnostic value whose name ends with
+        ``suffix`` and contains ``contains``."""
         total = 0
         for doc in self.nodes.values():
             for key, value in doc.get('values', {}).items():
-                if key.endswith(suffix) and isinstance(value, (int, float)):
+                if key.endswith(suffix) and contains in key and isinstance(value, (int, float)):
                     total += int(value)
         return total
 
@@ -166,7 +167,7 @@ def format_summary(summary: RunSummary) -> list[str]:
                                                               o['attenuation_db'])
                                    for o in summary.orders[i:i + 6])
                   for i in range(0, len(summary.orders), 6)]
-    refused = _refused(summary)
+    refused = summary.counter(contains='/refused/')  # the joins' refusals, every reason
     lines.append(f'frames: missed {summary.counter("missed_frames")}, refused {refused}, '
                  f'updates lost {summary.counter("updates_lost")}; watchdog resets of W '
                  f'{summary.counter("watchdog_resets")}')
@@ -176,15 +177,6 @@ def format_summary(summary: RunSummary) -> list[str]:
                      f'{driver.get("drive/clipped_samples", 0)}, non-finite frames '
                      f'{driver.get("drive/nonfinite_frames", 0)}')
     return lines
-
-
-def _refused(summary: RunSummary) -> int:
-    total = 0
-    for doc in summary.nodes.values():
-        for key, value in doc.get('values', {}).items():
-            if '/refused/' in key and isinstance(value, (int, float)):
-                total += int(value)
-    return total
 
 
 def _sensors(summary: RunSummary) -> list[str]:
