@@ -6,10 +6,13 @@ least-squares forces of the 2 actuators, per harmonic, on the linearised seconda
 (the plant is linear time-periodic: the orders couple, so they fall short), then refined by the
 harmonic-balance iteration to the fixed point a converged per-harmonic controller reaches (the
 "converged limit"). Default: 500-1500 rpm, cut-offs 0.45 fs and fs/2 = 5 kHz, seed 0, 1 s
-segments after 0.5 s of settling. Prints the tables and writes bench/out/gearbox_limit.json.
+segments after 0.5 s of settling. With ``--actuator-gain G --force-limit F``: the actuators at
+G x their force constant and every peak force bounded to F newtons (the forces minimise the
+residual lines under the bound, avc_bringup.bounded_forces): the limit with weak actuators.
+Prints the tables and writes bench/out/gearbox_limit.json.
 
     OPENBLAS_NUM_THREADS=1 ./avc python bench/gearbox_limit.py [--rpm 500 --rpm 1000]
-        [--cutoff-hz 5000] [--seed 0] [--no-sim]
+        [--cutoff-hz 5000] [--seed 0] [--no-sim] [--actuator-gain 0.3 --force-limit 200]
 """
 
 from __future__ import annotations
@@ -88,7 +91,14 @@ def main() -> int:
                     help='cut-off [Hz], repeatable (default 0.45 fs and fs/2)')
     ap.add_argument('--seed', type=int, default=0, help='sensor-noise seed (default 0)')
     ap.add_argument('--no-sim', action='store_true', help='linear limit only (no open-loop runs)')
+    ap.add_argument('--actuator-gain', type=float, default=1.0,
+                    help="both actuators' force constant relative to the design's (default 1)")
+    ap.add_argument('--force-limit', type=float, default=None, metavar='N',
+                    help='bound every actuator\'s peak force [N] (default: unbounded '
+                    'least-squares forces)')
     args = ap.parse_args()
+    if args.actuator_gain == 0.0 or (args.force_limit is not None and args.force_limit <= 0.0):
+        ap.error('--actuator-gain must be non-zero and --force-limit > 0')
     rpms = tuple(args.rpm) if args.rpm else RPMS
     cutoffs = tuple(args.cutoff_hz) if args.cutoff_hz else CUTOFFS
     rows: list[tuple[LimitResult, float]] = []
@@ -96,7 +106,8 @@ def main() -> int:
         for cut in cutoffs:
             t0 = time.perf_counter()
             res = harmonic_limit(rpm, fs=FS, cutoff_hz=cut, seed=args.seed,
-                                 simulate=not args.no_sim)
+                                 simulate=not args.no_sim, actuator_gain=args.actuator_gain,
+                                 force_limit_n=args.force_limit)
             rows.append((res, time.perf_counter() - t0))
     print_tables(rows)
     try:
@@ -106,6 +117,7 @@ def main() -> int:
     payload: dict[str, Any] = {
         'rows': [dict(r.as_dict(), wall_s=wall) for r, wall in rows],
         'rpms': rpms, 'cutoffs_hz': cutoffs, 'seed': args.seed, 'simulate': not args.no_sim,
+        'actuator_gain': args.actuator_gain, 'force_limit_n': args.force_limit,
         'fs': FS, 'u_max_N': GearboxParams().u_max,
         'openblas_threads': os.environ.get('OPENBLAS_NUM_THREADS'), 'loadavg': load,
         'machine': platform.machine(), 'cpus': os.cpu_count(),

@@ -59,6 +59,9 @@ from avc_common.supervisor import IdentificationSupervisor
 
 METHODS = ('modified', 'eriksson', 'fxlms')
 W_STEPS = ('lms', 'newton')
+#: The force limit's weight of the drive power starts from (and falls back to 0 below) this or
+#: newton_reg, whichever is larger (anc_controller.newton, force_weight).
+FORCE_WEIGHT_FLOOR = 1e-6
 
 
 @dataclass
@@ -105,9 +108,10 @@ class ControllerConfig:
                               'path gain, per unit reference power', lo=0.0, hi=1e6)
     newton_force_limit: float = param(
         0.0, "w_step='newton': while the peak |y| of a frame exceeds this [actuator unit], the "
-        'effort weight doubles per frame (and falls back by 0.8 per frame to newton_reg below '
-        'it), so that a path too weak for the disturbance is controlled as far as the force '
-        'allows instead of winding W up against the drive limit; 0: off', lo=0.0, hi=1e12)
+        "weight of the drive power in the Newton step doubles per frame (from newton_reg; it "
+        'falls by 0.8 per frame below the limit, to 0), so that a path too weak for the '
+        'disturbance cancels the orders that need the least force instead of winding W up '
+        'against the drive limit (anc_controller.newton); 0: off', lo=0.0, hi=1e12)
     order_guard: float = param(
         0.0, "w_step='newton': an order (Newton block) whose line in the error stands this many "
         'times (power) above its level without control is reset to W = 0 and held for 1, 4, '
@@ -598,7 +602,7 @@ class AdaptiveController:
                              f'got {self.fixed_s_hat.shape}')
         self.use_q = bool(config.method == 'modified')
         self._newton = config.w_step == 'newton'
-        self.effort_scale = 1.0  # the Newton effort weight: newton_reg x this (newton_force_limit)
+        self.force_weight = 0.0  # the Newton step's weight of the drive power (newton_force_limit)
         self._y_peak = 0.0  # peak |y| of the frame last passed to control()
         self.order_guard = (OrderGuard(self.i, config.newton_block, config.order_guard,
                                        config.order_guard_hold, config.order_guard_freq_tol)
@@ -866,7 +870,7 @@ class AdaptiveController:
     def _w_was_reset(self) -> None:
         """The gate's watchdog reset W: the force limit's and the order guard's histories no
         longer apply."""
-        self.effort_scale = 1.0
+        self.force_weight = 0.0
         if self.order_guard is not None:
             self.order_guard.reset()
 
@@ -883,13 +887,17 @@ class AdaptiveController:
         e_obs (m, K) the error measured (order guard)."""
         cfg = self.config
         if cfg.newton_force_limit:
+            floor = max(cfg.newton_reg, FORCE_WEIGHT_FLOOR)
             if self._y_peak > cfg.newton_force_limit:
-                self.effort_scale = min(self.effort_scale * 2.0, 1e12)
-            elif self.effort_scale > 1.0:
-                self.effort_scale = max(1.0, self.effort_scale * 0.8)
+                self.force_weight = min(max(self.force_weight * 2.0, floor), 1e12)
+            else:
+                self.force_weight *= 0.8
+                if self.force_weight < floor:
+                    self.force_weight = 0.0
         power = np.einsum('ni,ni->i', x, x) / max(len(x), 1)
-        reg = cfg.newton_reg * self.effort_scale if cfg.newton_reg else 1e-12 * self.effort_scale
-        step = newton_direction(xf2, eps, self._w2, power, self.w.shape, cfg.newton_block, reg)
+        reg = cfg.newton_reg if cfg.newton_reg else 1e-12
+        step = newton_direction(xf2, eps, self._w2, power, self.w.shape, cfg.newton_block, reg,
+                                self.force_weight)
         if step is not None:
             self._w2 -= self._mu_w() * step
         if self.order_guard is not None and zero is not None:

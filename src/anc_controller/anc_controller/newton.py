@@ -30,6 +30,17 @@ with p_b = 0 its W leaks to zero at mu_w per frame. This is the "higher-harmonic
 control" update U_h <- U_h - mu (S_h^H S_h + delta)^-1 (S_h^H E_h + delta U_h) written in the
 time domain of the FxLMS filters, so it needs neither the mesh frequency nor an FFT, and every
 other part of the modified FxLMS (e_w, Q, the online S_hat and its probe) stays as it is.
+
+Force weight (``force_weight`` = phi, set by the controller's force limit): a penalty on the
+drive's power, phi G sum_b p_b |W_b|^2 (p_b |W_b|^2: twice the power of order b's force), with
+G = mean_b (mean diag(H_bb) / p_b) the orders' mean path gain (so phi is dimensionless).
+Unlike reg, it costs the same per newton of force at every order: when the drive is too weak
+for every line (actuators at 0.3 of their force constant), the regularised optimum gives up
+the orders that need the most force per unit of line (the weak paths) and keeps cancelling the
+cheap ones, close to the peak-force-bounded optimum (avc_bringup.bounded_forces; 500 rpm,
+x 0.3, 180 N, linear model: 16.6 / 11.8 dB at s3 / s4 against the bounded optimum's
+16.7 / 14.9). The relative weight reg, scaled up instead, shrinks every order's force by the
+same fraction: 11.9 / 7.0 dB.
 """
 
 from __future__ import annotations
@@ -39,7 +50,7 @@ import numpy as np
 
 def newton_direction(xf2: np.ndarray, eps: np.ndarray, w2: np.ndarray, power: np.ndarray,
                      shape: tuple[int, int, int], block: int,
-                     reg: float) -> np.ndarray | None:
+                     reg: float, force_weight: float = 0.0) -> np.ndarray | None:
     """The Newton direction dW (J, I L_w) of one frame (W <- W - mu dW), or None if it is not
     finite.
 
@@ -50,6 +61,8 @@ def newton_direction(xf2: np.ndarray, eps: np.ndarray, w2: np.ndarray, power: np
     :param shape: (J, I, L_w).
     :param block: reference channels per block (2: one cos/sin pair).
     :param reg: effort weight of each block relative to its mean path gain.
+    :param force_weight: phi, the weight of the drive's energy relative to the orders' mean
+        path gain (module docstring; 0: none).
     """
     nj, ni, lw = shape
     groups = -(-ni // block)
@@ -68,7 +81,10 @@ def newton_direction(xf2: np.ndarray, eps: np.ndarray, w2: np.ndarray, power: np
     # (a reference on a dead path, mean 0, leaks too)
     live = (p_b > 0.0) & (mean > 0.0)
     c = np.sqrt(np.minimum(p_b, 1.0))
-    delta_b = np.where(live, (reg + c * (1.0 - c)) * mean / np.where(live, p_b, 1.0), 1.0)
+    gain_b = mean / np.where(live, p_b, 1.0)  # the block's path gain per unit reference power
+    delta_b = np.where(live, (reg + c * (1.0 - c)) * gain_b, 1.0)
+    if force_weight > 0.0 and live.any():
+        delta_b = delta_b + np.where(live, force_weight * float(np.mean(gain_b[live])) * p_b, 0.0)
     delta = np.broadcast_to(np.repeat(delta_b, block)[None, :ni, None], (nj, ni, lw)).reshape(-1)
     hess[np.diag_indices_from(hess)] += delta
     with np.errstate(all='ignore'):

@@ -75,6 +75,53 @@ def test_a_faded_order_is_cancelled_in_proportion_to_its_weight() -> None:
     np.testing.assert_allclose(step, w)  # no reference: pure leakage, W <- (1 - mu) W
 
 
+def _two_orders(gains: tuple[float, float], n: int = 600):
+    """Two orders (cos/sin pairs at 0.3 and 0.7 rad/sample) through random 2 x 2 paths scaled
+    by ``gains``, lines of equal size: filtered-reference rows, d, and the references' power."""
+    rng = np.random.default_rng(4)
+    t = np.arange(n)
+    xf = np.zeros((n, 2, 2, 4))  # (n, k, j, i)
+    d = np.zeros((n, 2))
+    for b, (w, g) in enumerate(zip((0.3, 0.7), gains, strict=True)):
+        s = g * (rng.standard_normal((2, 2)) + 1j * rng.standard_normal((2, 2)))
+        z = np.exp(1j * w * t)
+        for jj in range(2):
+            xf[:, :, jj, 2 * b] = np.real(np.outer(z, s[:, jj]))
+            xf[:, :, jj, 2 * b + 1] = np.real(np.outer(-1j * z, s[:, jj]))
+        d += np.real(np.outer(z, rng.standard_normal(2) + 1j * rng.standard_normal(2)))
+    return xf, d, np.ones(4) * 0.5
+
+
+def _cancelled(xf: np.ndarray, d: np.ndarray, w: np.ndarray, block: int) -> float:
+    """Fraction of order ``block``'s line cancelled by W (its columns only)."""
+    cols = slice(2 * block, 2 * block + 2)
+    line = np.einsum('nkji,ji->nk', xf[..., cols], w[:, cols])
+    lstsq = np.linalg.lstsq(xf[..., cols].reshape(len(d) * 2, -1), d.reshape(-1), rcond=None)[0]
+    own = xf[..., cols].reshape(len(d) * 2, -1) @ lstsq  # order b's part of d
+    return 1.0 - float(np.linalg.norm(own.reshape(d.shape) + line) / np.linalg.norm(own))
+
+
+def test_the_force_weight_gives_up_the_weak_orders_first() -> None:
+    """A weight on the drive's power (the force limit's) costs the same per newton at every
+    order: the order on a path 20x weaker (which needs 20x the force) is given up while the
+    strong one stays cancelled. The relative weight reg, raised instead, shrinks both alike.
+    force_weight = 0 is the plain step."""
+    xf, d, power = _two_orders((1.0, 0.05))
+    n = len(d)
+    w0 = np.zeros((2, 4))
+    xf2 = xf.reshape(n * 2, 2 * 4)
+    base = newton_direction(xf2, d, w0, power, (2, 4, 1), 2, 1e-6)
+    np.testing.assert_array_equal(
+        newton_direction(xf2, d, w0, power, (2, 4, 1), 2, 1e-6, 0.0), base)
+    # weights that give up the weak order alike (about 0.3 of its line left cancelled)
+    w_force = -newton_direction(xf2, d, w0, power, (2, 4, 1), 2, 1e-6, 3e-3)
+    w_rel = -newton_direction(xf2, d, w0, power, (2, 4, 1), 2, 0.3)
+    force = _cancelled(xf, d, w_force, 0), _cancelled(xf, d, w_force, 1)
+    rel = _cancelled(xf, d, w_rel, 0), _cancelled(xf, d, w_rel, 1)
+    assert 0.2 < force[1] < 0.45 and 0.2 < rel[1] < 0.45, (force, rel)
+    assert force[0] > 0.95 and rel[0] < 0.4, (force, rel)  # the strong order kept / shrunk
+
+
 def _loop(fast: bool, w_step: str, frames: int = 12, n: int = 64) -> tuple[np.ndarray, float]:
     """Two tones, 2 x 2 FIR paths with a large spread of gains, S_hat = S."""
     rng = np.random.default_rng(5)
@@ -116,3 +163,55 @@ def test_newton_refuses_what_it_replaces() -> None:
         cfg = ControllerConfig(taps_w=1, taps_q=1, w_step='newton', **bad)
         with pytest.raises(ValueError, match='newton'):
             AdaptiveController(cfg, 2, 2, 2, 8)
+
+
+def _limited_loop(force_limit: float, frames: int = 40, n: int = 64):
+    """Two tones through 2 x 2 FIR paths with a partial notch at the second (singular values
+    1.37 / 1.15 at the first tone, 0.44 / 0.11 at the second), the Newton step with a force
+    limit: the drive's peak per frame, W's force weight, and the fraction of each tone's line
+    left in e."""
+    notch = np.array([1.0, -2.0 * 0.9 * np.cos(1.1), 0.81])
+    h = np.convolve([1.0, 0.5], notch)
+    s = np.zeros((2, 2, 8))
+    s[0, 0, :4], s[1, 1, 1:5] = h, h
+    s[0, 1, :2], s[1, 0, :2] = [0.3, -0.2], [-0.2, 0.1]
+    cfg = ControllerConfig(method='fxlms', taps_w=1, taps_q=1, mu_w=0.5, gate=False,
+                           watchdog_factor=0.0, w_step='newton', newton_reg=1e-6,
+                           newton_force_limit=force_limit)
+    ctl = AdaptiveController(cfg, 4, 2, 2, 8, fixed_s_hat=s, fast=True)
+    t = np.arange(frames * n)
+    x_all = np.stack([np.cos(0.4 * t), np.sin(0.4 * t), np.cos(1.1 * t), np.sin(1.1 * t)], 1)
+    d_all = np.stack([np.sin(0.4 * t + 1) + np.cos(1.1 * t),
+                      0.5 * np.cos(0.4 * t) - np.sin(1.1 * t + 2)], 1)
+    plant = TapDelayLine(2, 8)
+    peaks, weights, e_all = [], [], np.zeros_like(d_all)
+    for f in range(frames):
+        sl = slice(f * n, (f + 1) * n)
+        y = ctl.control(x_all[sl]).y
+        e = d_all[sl] + fir_apply(plant.push(y), s)
+        ctl.update(e, e, e)
+        e_all[sl] = e
+        peaks.append(float(np.abs(y).max()))
+        weights.append(ctl.force_weight)
+    last = slice((frames - 4) * n, frames * n)
+
+    def line(sig: np.ndarray, w: float) -> float:
+        z = np.exp(-1j * w * t[last])
+        return float(np.linalg.norm(sig[last].T @ z) * 2 / len(z))
+
+    return (np.array(peaks), np.array(weights),
+            [line(e_all, w) / line(d_all, w) for w in (0.4, 1.1)])
+
+
+def test_the_force_limit_holds_the_drive_and_keeps_the_cheap_order() -> None:
+    """With the drive limited to 40 % of the peak that cancels both tones, the drive's peak
+    settles at the limit (one frame late, so with some overshoot), the tone on the weak path
+    (which needs the most force per unit of line) is given up in part, the cheap one stays
+    cancelled; without a limit both are cancelled and the force weight stays 0."""
+    free_peaks, free_weights, free_lines = _limited_loop(0.0)
+    assert max(free_lines) < 1e-3 and not free_weights.any()
+    limit = 0.4 * float(free_peaks[-5:].max())
+    peaks, weights, lines = _limited_loop(limit)
+    assert peaks[-10:].max() <= 1.15 * limit, (peaks[-10:].max(), limit)
+    assert weights.max() > 0.0
+    assert lines[0] < 0.1 and 0.2 < lines[1] < 0.9, lines

@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 
 from avc_bringup import spectra
+from avc_bringup.bounded_forces import bounded_step
 from gear_plant_sim.gearbox import GearboxParams, GearboxPlant
 from gear_plant_sim.gearbox.linear import frf_discrete
 
@@ -55,6 +56,9 @@ DEFAULT_CUTOFF_FRACTION = 0.45
 #: The harmonic-balance iteration stops when every controlled line left in e is below this
 #: fraction of the largest line of d.
 CONVERGENCE_TOL = 1e-3
+#: With a force bound the lines stay: the bounded iteration has converged once the forces move
+#: by at most this fraction of their largest amplitude in one update.
+FORCE_TOL = 1e-2
 #: Samples per plant step (any partition gives the same samples).
 FRAME = 1000
 
@@ -66,7 +70,8 @@ class OpenLoopRun:
     :param iterations: harmonic-balance updates applied to the linear LS forces (0: the linear
         forces themselves).
     :param converged: every controlled line left in e is below ``CONVERGENCE_TOL`` x the largest
-        line of d (False when the iterations ran out or the iteration stopped diverging).
+        line of d, or, under a force bound, the forces moved by at most ``FORCE_TOL`` in the
+        last update (False when the iterations ran out or the iteration stopped diverging).
     :param forces_n: per order, per actuator, the force amplitude |U_h,j| [N].
     :param max_force_n: the largest of ``forces_n`` [N]; ``max_force_order`` its order.
     :param peak_force_n: per actuator, max |u_n| of the applied force signal [N].
@@ -126,6 +131,8 @@ class LimitResult:
     :param line_amplitudes: per order, per sensor, Hann line amplitude of d [m/s^2]
         (:func:`avc_bringup.spectra.line_amplitude`, the convention of the controller tables).
     :param contact_loss_fraction: as in :class:`OpenLoopRun`, of the uncontrolled run.
+    :param actuator_gain: the actuators' force constant relative to the design's.
+    :param force_limit_n: the peak force bound of the forces [N] (None: unbounded).
     :param open_loop: the plant driven by the linear LS forces (None without ``simulate``).
     :param converged: the plant driven by the harmonic-balance forces (None without
         ``simulate`` or with ``iterations`` = 0).
@@ -154,6 +161,8 @@ class LimitResult:
     saturated: bool
     line_amplitudes: tuple[tuple[float, float], ...]
     contact_loss_fraction: float
+    actuator_gain: float = 1.0
+    force_limit_n: float | None = None
     open_loop: OpenLoopRun | None = None
     converged: OpenLoopRun | None = None
 
@@ -189,6 +198,8 @@ def harmonic_limit(
     orders: Sequence[int] | None = None,
     simulate: bool = True,
     iterations: int = 30,
+    actuator_gain: float = 1.0,
+    force_limit_n: float | None = None,
 ) -> LimitResult:
     """The attenuation limit at s3/s4 at ``rpm`` (module docstring); cached per argument set.
 
@@ -204,8 +215,15 @@ def harmonic_limit(
     :param orders: explicit orders to control instead of the cut-off (each h f_m < fs/2).
     :param simulate: run the open-loop checks (linear forces, then the harmonic balance).
     :param iterations: the most harmonic-balance updates (0: none; stops once converged).
+    :param actuator_gain: both actuators' force constant relative to the design's (0.3: the
+        force-constant drop of ``bench/gearbox_changes.py``; -1: the leads swapped); the plant
+        runs with it from the first sample and S_h is scaled by it.
+    :param force_limit_n: None: the least-squares forces whatever they cost. A bound [N]: the
+        forces minimise the residual lines with every actuator's peak |u| at most this
+        (:func:`avc_bringup.bounded_forces.bounded_step`), in the linear limit and in every
+        harmonic-balance update: the limit a controller can reach with that drive limit.
     :raises ValueError: for a non-positive rpm, a cut-off outside (0, fs/2] or below f_m, bad
-        orders, or a non-positive window.
+        orders, a non-positive window, a zero or non-finite gain, or a non-positive bound.
     """
     rpm, fs = float(rpm), float(fs)
     if not (math.isfinite(rpm) and rpm > 0.0):
@@ -239,19 +257,34 @@ def harmonic_limit(
         hs = tuple(range(1, n_orders + 1))
     if not (window_s > 0.0 and settle_s >= 0.0 and noise_std >= 0.0 and iterations >= 0):
         raise ValueError('window_s must be > 0; settle_s, noise_std and iterations >= 0')
+    if not (math.isfinite(actuator_gain) and actuator_gain != 0.0):
+        raise ValueError(f'actuator_gain must be a finite non-zero factor, got {actuator_gain}')
+    if force_limit_n is not None and not (math.isfinite(force_limit_n) and force_limit_n > 0.0):
+        raise ValueError(f'force_limit_n must be a positive force [N], got {force_limit_n}')
     return _harmonic_limit(rpm, fs, cut, params, float(noise_std), int(seed), float(settle_s),
-                           float(window_s), hs, bool(simulate), int(iterations))
+                           float(window_s), hs, bool(simulate), int(iterations),
+                           float(actuator_gain),
+                           None if force_limit_n is None else float(force_limit_n))
 
 
 @functools.lru_cache(maxsize=64)
 def _harmonic_limit(rpm: float, fs: float, cutoff_hz: float | None, params: GearboxParams,
                     noise_std: float, seed: int, settle_s: float, window_s: float,
-                    orders: tuple[int, ...], simulate: bool, iterations: int) -> LimitResult:
+                    orders: tuple[int, ...], simulate: bool, iterations: int,
+                    actuator_gain: float, force_limit: float | None) -> LimitResult:
     """:func:`harmonic_limit` on validated, normalised (hashable) arguments."""
+    gain_steps = () if actuator_gain == 1.0 else ((0, actuator_gain),)
 
     def plant() -> GearboxPlant:
         return GearboxPlant(params, fs=fs, rpm=rpm, seed=seed, noise_std=noise_std,
-                            harmonics=orders, reference_gain='unit')
+                            harmonics=orders, reference_gain='unit',
+                            actuator_gain_steps=gain_steps)
+
+    def step(E: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """The next forces from the lines E left by U: least squares, bounded if asked."""
+        if force_limit is None:
+            return U - np.einsum('hjk,hk->hj', S_pinv, E)
+        return bounded_step(S, E, U, h_arr, force_limit)
 
     n_total = round((settle_s + window_s) * fs)
     p0 = plant()
@@ -261,9 +294,10 @@ def _harmonic_limit(rpm: float, fs: float, cutoff_hz: float | None, params: Gear
     seg = spectra.steady_segment(n_total, fs, f_m, window_s)
     X, ds = ref[seg], d[seg]
     D = _fit_lines(X, ds)  # (H, K)
-    S = frf_discrete(p0.core.rm, fs, f_m * np.asarray(orders, dtype=float))[:, 2:4, :]
+    h_arr = np.asarray(orders, dtype=float)
+    S = actuator_gain * frf_discrete(p0.core.rm, fs, f_m * h_arr)[:, 2:4, :]
     S_pinv = np.linalg.pinv(S)  # (H, J, K)
-    U = -np.einsum('hjk,hk->hj', S_pinv, D)  # (H, J)
+    U = step(D, np.zeros((len(orders), S.shape[2]), dtype=complex))  # (H, J)
     fitted = X @ _real_coefficients(D)
     left = D + np.einsum('hkj,hj->hk', S, U)  # (I - S S^+) D: zero for an invertible S
     r = ds - fitted + X @ _real_coefficients(left)
@@ -292,21 +326,28 @@ def _harmonic_limit(rpm: float, fs: float, cutoff_hz: float | None, params: Gear
         saturated=bool(np.abs(u_lin).max() > params.u_max),
         line_amplitudes=_pairs(amps),
         contact_loss_fraction=float(np.mean(contact_d[seg])),
+        actuator_gain=actuator_gain, force_limit_n=force_limit,
     )
     if not simulate:
         return result
     line_tol = CONVERGENCE_TOL * float(np.abs(D).max())
 
-    def drive(U: np.ndarray, it: int) -> tuple[OpenLoopRun, np.ndarray]:
-        """Apply the fixed forces U (H, J) to a fresh plant; the run and its lines E (H, K)."""
+    def drive(U: np.ndarray, it: int, prev: np.ndarray | None = None,
+              ) -> tuple[OpenLoopRun, np.ndarray]:
+        """Apply the fixed forces U (H, J) to a fresh plant; the run and its lines E (H, K).
+        Converged: every line below the tolerance, or (bounded) U moved from ``prev`` by at
+        most FORCE_TOL of its largest amplitude."""
         u = ref @ _real_coefficients(U)
         e, contact = _run(plant(), u)
         es = e[seg]
         E = _fit_lines(X, es)
         pe = np.mean(es**2, axis=0)
         f = np.abs(U)
+        done = bool(np.abs(E).max() <= line_tol) or (
+            force_limit is not None and prev is not None
+            and float(np.abs(U - prev).max()) <= FORCE_TOL * float(f.max()))
         run = OpenLoopRun(
-            iterations=it, converged=bool(np.abs(E).max() <= line_tol), forces_n=_pairs(f),
+            iterations=it, converged=done, forces_n=_pairs(f),
             max_force_n=float(f.max()), max_force_order=orders[int(np.argmax(f.max(axis=1)))],
             peak_force_n=_pair(np.abs(u[seg]).max(axis=0)),
             saturated=bool(np.abs(u[seg]).max() > params.u_max), limit_db=_pair(_db(pd, pe)),
@@ -320,9 +361,9 @@ def _harmonic_limit(rpm: float, fs: float, cutoff_hz: float | None, params: Gear
     if iterations:
         run, it = open_loop, 0
         while not run.converged and it < iterations:
-            U = U - np.einsum('hjk,hk->hj', S_pinv, E)
+            U, prev = step(E, U), U
             it += 1
-            nxt, E_next = drive(U, it)
+            nxt, E_next = drive(U, it, prev)
             if nxt.residual_line_max > 2.0 * run.residual_line_max:  # diverging: keep the last
                 break
             run, E = nxt, E_next
