@@ -1,15 +1,18 @@
 """Bag tools: ``./avc bag info|record|recover``, bag reading helpers, the launcher's --record.
 
-* ``./avc bag info BAG``: topics, types, counts, duration and the stored run parameters;
+* ``./avc bag info BAG``: topics, types, counts, duration, the file's integrity (chunk CRCs,
+  records; avc_bringup.bag_check), frames missing from the recording, the stored parameters;
 * ``./avc bag record BAG [--topic T=TYPE ...] [--metadata-json F]``: record a running graph
   (streamed, :class:`avc_bringup.recorder.BagStream`) until Ctrl-C/SIGTERM;
-* ``./avc bag recover BAG [--out NEW]``: rewrite a bag whose recorder was killed;
+* ``./avc bag recover BAG [--out NEW]``: rewrite the intact part of a bag whose recorder was
+  killed or whose file is damaged;
 * ``./avc bag make-example [OUT]``: record the example bag (bags/example/);
 * ``./avc launch GRAPH --record [NAME]`` calls :func:`start_recording` /
   :meth:`RecordingProcess.stop` (``bags/NAME/``).
 
 Reading helpers (:func:`open_bag`, :class:`BagData`) are shared by the player and the report.
-A missing or corrupt bag is one line naming the problem and exit status 2.
+A missing, corrupt or damaged bag is one line naming the problem (for a damaged one the time
+range lost and the ``bag recover`` hint) and exit status 2.
 """
 
 from __future__ import annotations
@@ -27,7 +30,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from avc_bringup.bag_check import frame_gaps, scan_mcap
 from avc_bringup.recorder import BagError
+
+SIGNAL_FRAME = 'avc_interfaces/msg/SignalFrame'
 
 EXIT_BAD_BAG = 2
 #: Node parameters that count subscribers of lock-step outputs (raised by one for a recorder).
@@ -91,6 +97,34 @@ class BagData:
             return None
         return np.concatenate([frames[k] for k in sorted(frames)])
 
+    def frame_gaps(self) -> dict[str, list[tuple[int, int]]]:
+        """Per SignalFrame topic with a break in its sequence of frames: [(first missing
+        sample, frames missing)] (avc_bringup.bag_check.frame_gaps); a recording that lost
+        frames, the bag itself intact."""
+        out = {}
+        for t, msgtype in self.topics.items():
+            if msgtype != SIGNAL_FRAME or not self.messages[t]:
+                continue
+            frames = self.decoded(t)
+            size = len(frames[0].data) // max(int(frames[0].channels), 1)
+            gaps = frame_gaps([int(m.first_sample) for m in frames], size)
+            if gaps:
+                out[t] = gaps
+        return out
+
+    def frame_verdict(self) -> str:
+        """One line: 'complete' or the frames missing per topic."""
+        gaps = self.frame_gaps()
+        if not gaps:
+            return 'complete (every SignalFrame topic in sequence)'
+        parts = []
+        for t, g in sorted(gaps.items()):
+            lost = sum(n for _, n in g)
+            where = ', '.join(f'sample {k}' for k, _ in g[:3]) + (' ...' if len(g) > 3 else '')
+            parts.append(f'{t} {lost} frame{"s" if lost != 1 else ""} ({len(g)} gap'
+                         f'{"s" if len(g) != 1 else ""}: {where})')
+        return 'frames missing: ' + '; '.join(parts)
+
     def estimates(self) -> dict[int, Any]:
         """spid/estimate taps (K, J, L) by valid_from."""
         import numpy as np
@@ -101,10 +135,14 @@ class BagData:
         return out
 
 
-def open_bag(path: str | Path) -> BagData:
-    """Read a bag (rosbag2 directory with metadata.yaml, or its .mcap file).
+def open_bag(path: str | Path, *, allow_partial: bool = False) -> BagData:
+    """Read a bag (rosbag2 directory with metadata.yaml, or its .mcap file), after checking
+    its MCAP file (avc_bringup.bag_check: chunk CRCs, record lengths, truncation).
 
-    :raises BagError: one line naming the problem (missing, killed recorder, corrupt).
+    :param allow_partial: read the intact chunks of a damaged bag instead of refusing it
+        (``BagData.info['integrity']`` says what was lost).
+    :raises BagError: one line naming the problem (missing, killed recorder, damaged with the
+        time range lost and the ``./avc bag recover`` hint).
     """
     p = Path(path)
     if p.is_file() and p.suffix == '.mcap':
@@ -118,21 +156,26 @@ def open_bag(path: str | Path) -> BagData:
             raise BagError(f'bag {str(p)!r} has no metadata.yaml (was its recorder killed?); '
                            f'rewrite it with ./avc bag recover {p}')
         raise BagError(f'{str(p)!r} is not a bag (no metadata.yaml)')
-    from rosbags.rosbag2 import Reader
+    files = sorted(p.glob('*.mcap'))
+    if not files:
+        raise BagError(f'bag {str(p)!r} has no .mcap file')
+    import yaml
     try:
-        with Reader(p) as reader:
-            topics = {c.topic: c.msgtype for c in reader.connections}
-            messages: dict[str, list[tuple[int, bytes]]] = {t: [] for t in topics}
-            for conn, t_ns, raw in reader.messages():
-                messages[conn.topic].append((t_ns, bytes(raw)))
-            import yaml
-            yml = yaml.safe_load((p / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
-            meta_raw = yml.get('custom_data') or {}
-            info = {'duration_ns': reader.duration, 'start_ns': reader.start_time,
-                    'end_ns': reader.end_time, 'message_count': reader.message_count,
-                    'storage': yml.get('storage_identifier'), 'version': yml.get('version')}
-    except Exception as err:  # rosbags raises many kinds for a corrupt file
+        yml = yaml.safe_load((p / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+        scan = scan_mcap(files[0])
+    except (OSError, KeyError, TypeError, yaml.YAMLError) as err:
         raise BagError(f'bag {str(p)!r} cannot be read: {type(err).__name__}: {err}') from None
+    topics, messages = scan.by_topic()
+    times = [t for msgs in messages.values() for t, _ in msgs]
+    verdict = scan.verdict(min(times, default=0))
+    if not scan.ok and not allow_partial:
+        raise BagError(f'bag {str(p)!r} is {verdict}; ./avc bag recover {p} rewrites its '
+                       'intact part')
+    meta_raw = yml.get('custom_data') or {}
+    info = {'duration_ns': max(times) - min(times) if times else 0,
+            'start_ns': min(times, default=0), 'end_ns': max(times, default=0),
+            'message_count': len(times), 'storage': yml.get('storage_identifier'),
+            'version': yml.get('version'), 'integrity': verdict, 'damaged': not scan.ok}
     metadata = {}
     for key, value in meta_raw.items():
         k = key.removeprefix('avc/')
@@ -149,7 +192,9 @@ def bag_info_text(bag: BagData) -> str:
              f'storage:    {bag.info.get("storage")} (rosbag2 format {bag.info.get("version")})',
              f'duration:   {bag.info.get("duration_ns", 0) / 1e9:.4f} s (log time = sim time '
              f'of the header stamps)',
-             f'messages:   {bag.info.get("message_count")}', 'topics:']
+             f'messages:   {bag.info.get("message_count")}',
+             f'integrity:  {bag.info.get("integrity")}',
+             f'frames:     {bag.frame_verdict()}', 'topics:']
     width = max((len(t) for t in bag.topics), default=10)
     for t in sorted(bag.topics):
         lines.append(f'  {t:<{width}}  {len(bag.messages[t]):>7}  {bag.topics[t]}')
@@ -431,7 +476,8 @@ def _parser() -> argparse.ArgumentParser:
                    'plant/error=avc_interfaces/msg/SignalFrame')
     r.add_argument('--metadata-json', default=None, help='JSON file of run parameters to store')
     r.add_argument('--namespace', default='', help='namespace of the graph')
-    c = sub.add_parser('recover', help='rewrite a bag whose recorder was killed')
+    c = sub.add_parser('recover', help='rewrite the intact part of a bag (recorder killed, '
+                       'file damaged)')
     c.add_argument('bag')
     c.add_argument('--out', default=None, help='new bag (default: BAG-recovered)')
     e = sub.add_parser('make-example', help='record the example bag (bags/example/)')

@@ -55,6 +55,9 @@ PATH_CHANGES: dict[str, Callable[[np.ndarray], np.ndarray]] = {
 #: swapped (the force of a biased magnetostrictive actuator reverses with its AC current);
 #: 'delay6' has no physical counterpart in the gearbox model and is refused.
 GEARBOX_GAIN_CHANGES: dict[str, float] = {'sign-flip': -1.0, 'gain0.3': 0.3, 'gain3': 3.0}
+#: Taps of the gearbox's secondary path when recorded signals are injected (its lightly damped
+#: low orders need more than the controller's 256: 1024 taps are 0.1 s at 10 kHz).
+GEARBOX_INJECTED_TAPS = 1024
 
 
 @dataclass
@@ -259,9 +262,18 @@ def make_run_plant(run: RunConfig, *, reference: np.ndarray | None = None,
     ``plant_options`` and the actuator gain change)."""
     if run.plant == 'fir-benchmark':
         return FirBenchmarkPlant(run.plant_config(), reference=reference, disturbance=disturbance)
-    if reference is not None or disturbance is not None:
-        raise ValueError('signals can be injected into the fir-benchmark plant only')
-    return make_plant('gearbox', fs=run.fs, seed=run.seeds()[0], **run.gearbox_plant_options())
+    gearbox = make_plant('gearbox', fs=run.fs, seed=run.seeds()[0], **run.gearbox_plant_options())
+    if reference is None and disturbance is None:
+        return gearbox
+    if reference is None or disturbance is None:
+        raise ValueError('a gearbox run takes an injected reference and disturbance together')
+    # Recorded signals (a bag): e = d + S * u with the gearbox's secondary path as FIR taps at
+    # the run's first speed, the plant of the FIR form (no set_speed: the recorded reference
+    # carries the speed changes).
+    s = gearbox.secondary_path(GEARBOX_INJECTED_TAPS)
+    cfg = FirBenchmarkConfig(fs=run.fs, primary=np.zeros((s.shape[0], np.shape(reference)[1], 1)),
+                             secondary=s, seed=run.seeds()[0])
+    return FirBenchmarkPlant(cfg, reference=reference, disturbance=disturbance)
 
 
 def build_cores(run: RunConfig, *, reference: np.ndarray | None = None,

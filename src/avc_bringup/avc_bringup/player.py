@@ -164,7 +164,9 @@ class VerifyReport:
                         + ', '.join(f'{d.topic} {d.max_abs_diff:.3e}'
                                     for d in self.topics.values() if d.differing))
         else:
-            rows.append('DIFFERENT: recorded frames are missing')
+            rows.append('FRAMES MISSING: the bag is intact but its recording lacks '
+                        + ', '.join(f'{d.missing} {d.topic}' for d in self.topics.values()
+                                    if d.missing) + ' frames: nothing to compare them with')
         return '\n'.join(rows)
 
     def as_dict(self) -> dict[str, Any]:
@@ -246,8 +248,10 @@ def verify(bag: BagData, sets: Sequence[str] = ()) -> VerifyReport:
 def drive_plant(bag: BagData, method: str | None = None, sets: Sequence[str] = ()) -> Any:
     """Run the in-process pipeline with the bag's reference and disturbance injected.
 
-    The FIR benchmark plant then adds its secondary path S * u to the recorded disturbance: the
-    recorded (rig) signals plus a secondary-path model close the loop in simulation.
+    The plant adds a secondary-path model S * u to the recorded disturbance: the recorded (rig)
+    signals plus S close the loop in simulation. S is the FIR benchmark's for its bags and the
+    gearbox's linearised path for gearbox bags (pipeline.make_run_plant; speed steps and ramps
+    are in the recorded reference, so the run's own are dropped, and S is the first speed's).
 
     :return: the pipeline's RunResult.
     """
@@ -263,7 +267,9 @@ def drive_plant(bag: BagData, method: str | None = None, sets: Sequence[str] = (
     if control <= 0:
         raise BagError(f'bag {str(bag.path)!r}: {total} samples do not cover the '
                        f'{config.preid_samples} of pre-identification')
-    config = dataclasses.replace(config, plant='fir-benchmark', duration_s=control / config.fs)
+    config = dataclasses.replace(config, duration_s=control / config.fs)
+    if config.plant == 'gearbox':
+        config = dataclasses.replace(config, speed_steps=(), speed_ramps=(), change_at_s=None)
     return run(config, reference=x[:total], disturbance=d[:total])
 
 
@@ -489,6 +495,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--set', dest='sets', action='append', default=[],
                    metavar='NODE.FIELD=VALUE', help='controller.X, identifier.X or run.X')
     p.add_argument('--json', action='store_true', help='--verify: print JSON')
+    p.add_argument('--allow-partial', action='store_true',
+                   help='use the intact part of a damaged bag (default: refuse it)')
     return p
 
 
@@ -496,7 +504,10 @@ def main(argv: list[str] | None = None) -> int:
     """``./avc replay``."""
     args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     try:
-        bag = open_bag(args.bag)
+        bag = open_bag(args.bag, allow_partial=args.allow_partial)
+        if bag.info.get('damaged'):
+            print(f'avc replay: warning: --allow-partial: using the intact part of '
+                  f'{bag.path}: {bag.info["integrity"]}', file=sys.stderr)
         if args.verify:
             report = verify(bag, args.sets)
             print(json.dumps(report.as_dict(), indent=1) if args.json else report.text())

@@ -27,7 +27,9 @@ with SIGKILL leaves every complete chunk readable (:func:`recover_bag` rewrites 
 ``keep=False`` then keeps nothing in memory. The run parameters are also written at the start,
 as ``avc_metadata.json`` next to the MCAP file (they survive a SIGKILL).
 
-``ros2 bag info run1/bag`` and ``rosbags``/``mcap`` readers open it.
+Every chunk carries the CRC-32 of its records (rosbags' writer leaves it 0; :func:`open_writer`
+writes it), so that a damaged chunk is found (avc_bringup.bag_check). ``ros2 bag info
+run1/bag`` and ``rosbags``/``mcap`` readers open it.
 """
 
 from __future__ import annotations
@@ -36,9 +38,12 @@ import json
 import math
 import struct
 import time
+import zlib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
+
+from avc_bringup.bag_check import CHUNK_CRC_OFFSET, scan_mcap
 
 #: Depth of the recorder's subscriptions (DESIGN.md §8: nothing lost at 10 kHz).
 DEPTH = 1000
@@ -252,7 +257,7 @@ def _qos_of(profile: Any) -> Any:
 
 def write_bag(path: str | Path, messages: Mapping[str, list[tuple[int, bytes]]],
               topics: Mapping[str, str], metadata: Mapping[str, Any] | None = None,
-              qos: Mapping[str, Any] | None = None) -> Path:
+              qos: Mapping[str, Any] | None = None, chunk_bytes: int | None = None) -> Path:
     """Write recorded messages as a rosbag2 bag: MCAP storage, format version 9.
 
     :param path: the bag directory (must not exist).
@@ -260,9 +265,9 @@ def write_bag(path: str | Path, messages: Mapping[str, list[tuple[int, bytes]]],
     :param topics: topic -> type name.
     :param metadata: JSON-ready values stored as custom data ``avc/<key>`` (e.g. the run).
     :param qos: topic -> the rclpy QoSProfile it was recorded with (offered QoS of the bag).
+    :param chunk_bytes: close a chunk once it holds this many bytes (default: rosbags' 1 MiB).
     :return: the bag directory.
     """
-    from rosbags.rosbag2 import StoragePlugin, Writer
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     used = {t: n for t, n in topics.items() if messages.get(t)}
@@ -283,20 +288,9 @@ def write_bag(path: str | Path, messages: Mapping[str, list[tuple[int, bytes]]],
         else:
             log_time = last_clock
         stamped.append((log_time, recv, topic, raw))
-    writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
-    for key, value in (metadata or {}).items():
-        writer.set_custom_data(f'avc/{key}', json.dumps(value, default=str))
-    writer.open()
-    try:
-        conns = {}
-        for topic, msgtype in used.items():
-            offered = [_qos_of(qos[topic])] if qos and topic in qos else []
-            conns[topic] = writer.add_connection(topic, msgtype, typestore=store,
-                                                 offered_qos_profiles=offered)
-        for log_time, _recv, topic, raw in sorted(stamped, key=lambda s: (s[0], s[1])):
-            writer.write(conns[topic], log_time, raw)
-    finally:
-        writer.close()
+    ordered = [(log_time, topic, raw)
+               for log_time, _recv, topic, raw in sorted(stamped, key=lambda s: (s[0], s[1]))]
+    _write_logged(path, ordered, used, metadata or {}, qos=qos, chunk_bytes=chunk_bytes)
     return path
 
 
@@ -339,15 +333,13 @@ class BagStream:
 
     def __init__(self, path: str | Path, metadata: Mapping[str, Any] | None = None,
                  chunk_bytes: int = CHUNK_BYTES, chunk_seconds: float = CHUNK_SECONDS) -> None:
-        from rosbags.rosbag2 import StoragePlugin, Writer
         self.path = Path(path)
         if self.path.exists():
             raise FileExistsError(f'bag {self.path} exists already (choose another name)')
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.metadata = dict(metadata or {})
         self.chunk_bytes, self.chunk_seconds = int(chunk_bytes), float(chunk_seconds)
-        self.writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
-        self.writer.open()
+        self.writer = open_writer(self.path)
         self._write_sidecar()
         # every type the graph uses, registered now: nothing slow in a subscription callback
         self.store = typestore_for({'avc_interfaces/msg/SignalFrame'})
@@ -426,79 +418,117 @@ class BagStream:
 
 
 def recover_bag(path: str | Path, out: str | Path | None = None) -> tuple[Path, dict[str, int]]:
-    """Rewrite a bag whose recorder was killed (no metadata.yaml, MCAP without summary).
+    """Rewrite the intact part of a bag: one whose recorder was killed (no metadata.yaml, an
+    MCAP file without its summary), or a damaged one (avc_bringup.bag_check).
 
-    Reads the MCAP file record by record up to the first truncated one: every message of every
-    complete chunk is kept. The run parameters come from ``avc_metadata.json``.
+    Every message of every intact chunk is kept (:func:`avc_bringup.bag_check.scan_mcap`);
+    the run parameters come from metadata.yaml's custom data, else from ``avc_metadata.json``.
 
-    :param path: the killed bag's directory.
+    :param path: the bag's directory.
     :param out: the new bag (default: ``<path>-recovered``).
     :return: (new bag, messages per topic).
     :raises BagError: when there is no MCAP file or nothing could be read.
     """
-    from mcap.exceptions import McapError
-    from mcap.records import Channel, Chunk, Message, Schema
-    from mcap.stream_reader import StreamReader
     path = Path(path)
     files = sorted(path.glob('*.mcap'))
     if not files:
         raise BagError(f'{path}: no .mcap file to recover')
     out = Path(out) if out is not None else path.with_name(path.name + '-recovered')
-    schemas: dict[int, str] = {}
-    channels: dict[int, tuple[str, str]] = {}
-    messages: list[tuple[int, int, bytes]] = []
-    with open(files[0], 'rb') as f:
-        reader = StreamReader(f, skip_magic=False, emit_chunks=False)
-        try:
-            for rec in reader.records:
-                if isinstance(rec, Schema):
-                    schemas[rec.id] = rec.name
-                elif isinstance(rec, Channel):
-                    channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ''))
-                elif isinstance(rec, Message):
-                    messages.append((rec.channel_id, rec.log_time, bytes(rec.data)))
-                elif isinstance(rec, Chunk):  # pragma: no cover (chunks are expanded)
-                    continue
-        except (McapError, EOFError, ValueError, OSError, struct.error):
-            pass  # the truncated end: everything before it is kept
-    if not messages:
+    scan = scan_mcap(files[0])
+    topics, by_topic = scan.by_topic()
+    if not any(by_topic.values()):
         raise BagError(f'{path}: no complete MCAP chunk could be read')
-    meta: dict[str, Any] = {}
-    sidecar = path / SIDECAR
-    if sidecar.is_file():
-        try:
-            meta = json.loads(sidecar.read_text())
-        except (OSError, ValueError):
-            meta = {}
+    meta = _stored_metadata(path)
     meta['recovered_from'] = str(path)
-    by_topic: dict[str, list[tuple[int, bytes]]] = {}
-    topics: dict[str, str] = {}
-    for cid, t, raw in messages:
-        topic, type_name = channels[cid]
-        topics[topic] = type_name
-        by_topic.setdefault(topic, []).append((t, raw))
-    out_path = _write_logged(out, by_topic, topics, meta)
+    if not scan.ok:
+        meta['recovered_damage'] = scan.verdict()
+    ordered = sorted((t_ns, i, topic, raw) for topic, msgs in by_topic.items()
+                     for i, (t_ns, raw) in enumerate(msgs))
+    out_path = _write_logged(out, [(t, topic, raw) for t, _i, topic, raw in ordered],
+                             {t: topics[t] for t in by_topic}, meta)
     return out_path, {t: len(v) for t, v in by_topic.items()}
 
 
-def _write_logged(path: Path, messages: Mapping[str, list[tuple[int, bytes]]],
-                  topics: Mapping[str, str], metadata: Mapping[str, Any]) -> Path:
-    """Write messages that already carry their log time."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
+def _stored_metadata(path: Path) -> dict[str, Any]:
+    """The run parameters stored with a bag: metadata.yaml's ``avc/`` custom data (JSON
+    values), else the recorder's ``avc_metadata.json``; {} if neither can be read."""
+    yml = path / 'metadata.yaml'
+    if yml.is_file():
+        import yaml
+        try:
+            info = yaml.safe_load(yml.read_text())['rosbag2_bagfile_information']
+            custom = info.get('custom_data') or {}
+            meta = {}
+            for key, value in custom.items():
+                if key.startswith('avc/'):
+                    try:
+                        meta[key[4:]] = json.loads(value)
+                    except ValueError:
+                        meta[key[4:]] = value
+            if meta:
+                return meta
+        except (OSError, ValueError, KeyError, TypeError, yaml.YAMLError):
+            pass
+    sidecar = path / SIDECAR
+    if sidecar.is_file():
+        try:
+            return dict(json.loads(sidecar.read_text()))
+        except (OSError, ValueError):
+            return {}
+    return {}
+
+
+def _write_logged(path: Path, ordered: list[tuple[int, str, bytes]], topics: Mapping[str, str],
+                  metadata: Mapping[str, Any], qos: Mapping[str, Any] | None = None,
+                  chunk_bytes: int | None = None) -> Path:
+    """Write (log time, topic, raw) messages in the given order (each topic of ``topics``)."""
     store = typestore_for(set(topics.values()))
-    writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
-    for key, value in metadata.items():
-        writer.set_custom_data(f'avc/{key}', json.dumps(value, default=str))
-    writer.open()
+    writer = open_writer(path, metadata)
     try:
-        conns = {t: writer.add_connection(t, n, typestore=store) for t, n in topics.items()}
-        merged = sorted((t_ns, i, topic, raw) for topic, msgs in messages.items()
-                        for i, (t_ns, raw) in enumerate(msgs))
-        for t_ns, _i, topic, raw in merged:
-            writer.write(conns[topic], t_ns, raw)
+        conns = {}
+        for topic, msgtype in topics.items():
+            offered = [_qos_of(qos[topic])] if qos and topic in qos else []
+            conns[topic] = writer.add_connection(topic, msgtype, typestore=store,
+                                                 offered_qos_profiles=offered)
+        for log_time, topic, raw in ordered:
+            writer.write(conns[topic], log_time, raw)
+            if chunk_bytes and writer.storage.chunk.bio.tell() >= chunk_bytes:
+                writer.storage.close_chunk()
     finally:
         writer.close()
     return path
+
+
+def open_writer(path: Path, metadata: Mapping[str, Any] | None = None) -> Any:
+    """An opened rosbags Writer (rosbag2 format 9, MCAP) whose chunks carry their CRC, with
+    ``metadata`` as custom data ``avc/<key>`` (JSON)."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    for key, value in (metadata or {}).items():
+        writer.set_custom_data(f'avc/{key}', json.dumps(value, default=str))
+    writer.open()
+    _store_chunk_crcs(writer.storage)
+    return writer
+
+
+def _store_chunk_crcs(storage: Any) -> None:
+    """rosbags 0.11.9's McapWriter writes 0 ("not computed") as every chunk's CRC: after it has
+    written a chunk, write the CRC-32 of the chunk's uncompressed records into its header, so
+    that readers can tell a damaged chunk (avc_bringup.bag_check; rosbags' and mcap's readers
+    check it too)."""
+    close = storage.close_chunk
+
+    def close_chunk() -> None:
+        records = storage.chunk.bio.getvalue()
+        start = storage.bio.tell()
+        close()
+        if records:
+            end = storage.bio.tell()
+            storage.bio.seek(start + CHUNK_CRC_OFFSET)
+            storage.bio.write(struct.pack('<I', zlib.crc32(records)))
+            storage.bio.seek(end)
+
+    storage.close_chunk = close_chunk
 
 
 class BagError(ValueError):
