@@ -248,3 +248,70 @@ def test_a_node_runs_pinned_to_its_cpus(ros_env, tmp_path) -> None:
             os.sched_getaffinity(0)
     finally:
         unpinned.stop()
+
+
+def test_a_second_terminal_records_the_running_graph(ros_env, tmp_path) -> None:
+    """`./avc bag record` in another shell (no ROS_DOMAIN_ID set) finds the running launch
+    through log/running/ and records it; the entry goes when the launch ends; with no launch
+    running it says so (exit 2) instead of recording nothing with exit 0.
+
+    Bounds: the plant starts publishing within the launch's start-up (< 20 s on a busy 2-core
+    machine, as above); the recorder discovers it within Fast DDS discovery (< 10 s here, 2 s
+    typically), then records for 2 s of free-running frames (100 frames per second)."""
+    from avc_bringup import running
+    from avc_bringup.bag_cli import open_bag
+    root = tmp_path / 'root'
+    env = dict(os.environ, AVC_ROOT=str(root))
+    other = {k: v for k, v in env.items() if k != 'ROS_DOMAIN_ID'}  # the second terminal
+    lonely = subprocess.run([sys.executable, '-m', 'avc_bringup.cli', 'bag', 'record',
+                             str(tmp_path / 'none')], env=other, capture_output=True, text=True,
+                            timeout=60)
+    assert lonely.returncode == 2 and 'no running graph' in lonely.stderr, lonely.stderr
+    sets = [a for s in ['plant.mode=free', *PEERLESS] for a in ('--set', s)]
+    launch = subprocess.Popen([sys.executable, '-m', 'avc_bringup.cli', 'launch', 'plant-only',
+                               '--duration', '0', *sets, '--domain-id', ros_env['ROS_DOMAIN_ID']],
+                              env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                              text=True, start_new_session=True)
+    rec = None
+    try:
+        deadline = time.monotonic() + 20.0
+        while not running.find(root):
+            assert time.monotonic() < deadline and launch.poll() is None, 'no launch registered'
+            time.sleep(0.05)
+        entry = running.find(root)[0]
+        assert entry.domain_id == int(ros_env['ROS_DOMAIN_ID']) and entry.graph == 'plant-only'
+        assert Path(entry.log_dir).name.endswith(f'-{launch.pid}')  # one folder per launch
+        rec = subprocess.Popen([sys.executable, '-m', 'avc_bringup.cli', 'bag', 'record',
+                                str(tmp_path / 'live1'), '--topic',
+                                'plant/error=avc_interfaces/msg/SignalFrame'],
+                               env=other, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True, start_new_session=True)
+        def topic(*a: str) -> subprocess.CompletedProcess:
+            return subprocess.run([sys.executable, '-m', 'avc_bringup.cli', 'topic',
+                                   '--wait', '10', *a], env=other, capture_output=True,
+                                  text=True, timeout=60)
+
+        listed = topic('list')
+        assert listed.returncode == 0 and '/plant/error' in listed.stdout, listed
+        assert 'avc_interfaces/msg/SignalFrame' in listed.stdout
+        echoed = topic('echo', 'plant/error', '--count', '3')
+        assert echoed.returncode == 0 and echoed.stdout.count('first_sample') == 3, echoed
+        hz = topic('hz', 'plant/error', '--window', '2')
+        assert hz.returncode == 0 and ' Hz over ' in hz.stdout, hz
+        rate = float(hz.stdout.split(': ')[1].split(' Hz')[0])
+        assert 20.0 < rate < 200.0, hz.stdout  # the plant's free-running frames, N / fs
+        missing = topic('--wait', '1', 'echo', 'no/such_topic')
+        assert missing.returncode == 3 and 'no publisher' in missing.stderr, missing
+        rec.send_signal(signal.SIGINT)
+        _, err = rec.communicate(timeout=30)
+        assert rec.returncode == 0, err
+        assert 'attaching to plant-only' in err
+        bag = open_bag(tmp_path / 'live1')
+        assert len(bag.messages[bag.topic('plant/error')]) > 100, bag.info
+    finally:
+        if rec is not None and rec.poll() is None:
+            rec.kill()
+        launch.send_signal(signal.SIGINT)
+        out, _ = launch.communicate(timeout=30)
+    assert launch.returncode == 0, out
+    assert running.find(root) == []

@@ -36,6 +36,8 @@ from avc_bringup.recorder import BagError
 SIGNAL_FRAME = 'avc_interfaces/msg/SignalFrame'
 
 EXIT_BAD_BAG = 2
+#: ``bag record`` ended without a single message.
+EXIT_EMPTY = 3
 #: Node parameters that count subscribers of lock-step outputs (raised by one for a recorder).
 SUBSCRIBER_PARAMS = {
     'plant': {'reference_subscribers': 1, 'error_subscribers': 1, 'disturbance_subscribers': 0},
@@ -386,13 +388,15 @@ def start_recording(graph: Any, name: str | None, domain_id: int, log_dir: Path,
 
 # -- the recorder process ----------------------------------------------------------------------
 def record(bag: Path, topics: dict[str, str], metadata: dict[str, Any], namespace: str = '',
-           drain_s: float = 0.3, max_drain_s: float = 3.0, poll_s: float = 0.01) -> int:
+           drain_s: float = 0.3, max_drain_s: float = 3.0, poll_s: float = 0.01,
+           domain_id: int | None = None) -> int:
     """Record until SIGINT/SIGTERM, then drain (until ``drain_s`` without a message) and close.
 
     The recorder is polled every ``poll_s`` (its readers hold :data:`recorder.DEPTH` messages
     per topic: 1 s of frames at N = 10 and 10 kHz).
 
-    :return: 0, or 2 if the bag cannot be created.
+    :param domain_id: ROS_DOMAIN_ID to record on (None: the environment's).
+    :return: 0; 2 if the bag cannot be created; EXIT_EMPTY if nothing was recorded.
     """
     import rclpy
     from rclpy.signals import SignalHandlerOptions
@@ -405,7 +409,8 @@ def record(bag: Path, topics: dict[str, str], metadata: dict[str, Any], namespac
         return EXIT_BAD_BAG
     stop: list[int] = []
     args = ['--ros-args', '-r', f'__ns:={namespace}'] if namespace else None
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO,
+               **({} if domain_id is None else {'domain_id': int(domain_id)}))
     old = {s: signal.signal(s, lambda signum, _f: stop.append(signum))
            for s in (signal.SIGINT, signal.SIGTERM)}
     # polled, in no executor (Recorder.poll): no wake-up per message competes with the graph
@@ -434,6 +439,10 @@ def record(bag: Path, topics: dict[str, str], metadata: dict[str, Any], namespac
         stream.close({'recorded': counts})
     print(f'bag {bag}: ' + ', '.join(f'{t} {n}' for t, n in sorted(counts.items())),
           file=sys.stderr, flush=True)
+    if not any(counts.values()):
+        print(f'avc bag record: error: nothing was recorded into {bag} (no publisher of the '
+              'topics on this ROS_DOMAIN_ID?)', file=sys.stderr, flush=True)
+        return EXIT_EMPTY
     return 0
 
 
@@ -475,7 +484,11 @@ def _parser() -> argparse.ArgumentParser:
                    help='subscribe at once (others are discovered), e.g. '
                    'plant/error=avc_interfaces/msg/SignalFrame')
     r.add_argument('--metadata-json', default=None, help='JSON file of run parameters to store')
-    r.add_argument('--namespace', default='', help='namespace of the graph')
+    r.add_argument('--namespace', default=None,
+                   help='namespace of the graph (default: the running graph\'s)')
+    r.add_argument('--domain-id', type=int, default=None,
+                   help='ROS_DOMAIN_ID to record on (default: $ROS_DOMAIN_ID, else the one '
+                   'running ./avc launch)')
     c = sub.add_parser('recover', help='rewrite the intact part of a bag (recorder killed, '
                        'file damaged)')
     c.add_argument('bag')
@@ -516,7 +529,16 @@ def main(argv: list[str] | None = None) -> int:
         if args.metadata_json:
             meta = json.loads(Path(args.metadata_json).read_text())
         bag_path = Path(args.bag) if os.sep in args.bag else bags_root() / args.bag
-        return record(bag_path, topics, meta, args.namespace)
+        from avc_bringup import running
+        try:
+            domain, namespace, found = running.resolve(os.environ.get('AVC_ROOT', '.'),
+                                                       args.domain_id, args.namespace)
+        except LookupError as err:
+            print(f'avc bag record: error: {err}', file=sys.stderr)
+            return 2
+        if found is not None:
+            print(f'avc bag record: attaching to {found.describe()}', file=sys.stderr)
+        return record(bag_path, topics, meta, namespace, domain_id=domain)
     except BagError as err:
         print(f'avc bag: error: {err}', file=sys.stderr)
         return EXIT_BAD_BAG

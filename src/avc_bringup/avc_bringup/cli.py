@@ -17,6 +17,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     'replay': ('avc_bringup.player', 'replay a recorded bag into the graph (or --verify a run)'),
     'report': ('avc_bringup.report', 'plots and a markdown summary of a recorded bag'),
     'bag': ('avc_bringup.bag_cli', 'bag tools: `./avc bag info BAG`'),
+    'topic': ('avc_bringup.topic_cli', 'a running graph\'s topics: `./avc topic list|echo|hz`'),
     'test': ('avc_bringup.testing', 'run the whole test suite (ruff + pytest)'),
 }
 

@@ -51,6 +51,7 @@ from typing import Any, Self
 
 import yaml
 
+from avc_bringup import running
 from avc_common.run_tail import SUMMARY_ENV
 
 PACKAGE = 'avc_bringup'
@@ -736,6 +737,18 @@ def _spawn(cmd: list[str], log_path: Path, env: Mapping[str, str],
     return popen
 
 
+def avc_root() -> Path:
+    """The project folder of the logs (``$AVC_ROOT``, set by ./avc; else the working dir)."""
+    return Path(os.environ.get('AVC_ROOT', '.'))
+
+
+def default_log_dir(graph_name: str) -> Path:
+    """``log/launch/<graph>-<date>-<time>-<pid>``: one folder per run, also for two launches
+    started in the same second."""
+    return (avc_root() / 'log' / 'launch'
+            / f'{graph_name}-{time.strftime("%Y%m%d-%H%M%S")}-{os.getpid()}')
+
+
 def default_domain_id() -> int:
     """ROS_DOMAIN_ID from the environment, else one derived from the pid (0-101)."""
     env = os.environ.get('ROS_DOMAIN_ID', '')
@@ -768,10 +781,7 @@ def start_graph(description: str | Path | Mapping[str, Any] | Graph,
     if not 0 <= domain <= 101:
         raise GraphError(f'domain id must be in 0..101 (Fast DDS ports), got {domain}')
     commands = [(spec, node_command(spec, graph.namespace)) for spec in graph.nodes]
-    if log_dir is None:
-        root = Path(os.environ.get('AVC_ROOT', '.'))
-        log_dir = root / 'log' / 'launch' / f'{graph.name}-{time.strftime("%Y%m%d-%H%M%S")}'
-    log_dir = Path(log_dir)
+    log_dir = Path(log_dir) if log_dir is not None else default_log_dir(graph.name)
     (log_dir / 'ros').mkdir(parents=True, exist_ok=True)
     child_env = dict(os.environ)
     child_env.update({'ROS_DOMAIN_ID': str(domain), 'ROS_LOG_DIR': str(log_dir / 'ros'),
@@ -921,8 +931,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         domain = default_domain_id() if args.domain_id is None else args.domain_id
         if args.record is not None:  # hook: avc_bringup.bag_cli starts the recorder process
             from avc_bringup import bag_cli
-            log_dir = Path(args.log_dir or Path(os.environ.get('AVC_ROOT', '.')) / 'log' / 'launch'
-                           / f'{graph.name}-{time.strftime("%Y%m%d-%H%M%S")}')
+            log_dir = Path(args.log_dir) if args.log_dir else default_log_dir(graph.name)
             args.log_dir = str(log_dir)
             recording = bag_cli.start_recording(
                 graph, args.record or None, domain, log_dir,
@@ -938,6 +947,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     say(f'graph {graph.name!r}: {len(handle.processes)} nodes, ROS_DOMAIN_ID={handle.domain_id}, '
         f'logs in {handle.log_dir}')
+    # where `./avc bag record` and others in a second terminal find this graph
+    with contextlib.suppress(OSError):  # a read-only log folder: nothing to attach to
+        running.register(avc_root(), running.RunningGraph(
+            pid=os.getpid(), graph=graph.name, domain_id=handle.domain_id,
+            log_dir=str(handle.log_dir), namespace=graph.namespace, started=time.time()))
     stop_requested: list[int] = []
 
     def on_signal(signum: int, _frame: object) -> None:
@@ -960,6 +974,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 break
             time.sleep(0.05)
     finally:
+        running.unregister(avc_root())
         for s, h in old.items():
             signal.signal(s, h)
         if recording is not None:

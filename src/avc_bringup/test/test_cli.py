@@ -66,3 +66,17 @@ def test_the_demo_refuses_bad_input_in_one_line(argv, words, capsys):
     assert demo.main([*argv, '--in-process']) == 2
     err = capsys.readouterr().err
     assert 'Traceback' not in err and len(err.strip().splitlines()) == 1 and words in err, err
+
+
+@pytest.mark.parametrize(('module', 'argv', 'words'), [
+    ('topic_cli', ['--wait', '0', 'list'], '--wait 0.0: must be positive'),
+    ('topic_cli', ['echo', 'plant/error', '--count', '0'], '--count 0: must be positive'),
+    ('topic_cli', ['hz', 'plant/error', '--window', '-1'], '--window -1.0: must be positive'),
+    ('topic_cli', ['--domain-id', '500', 'list'], '--domain-id 500: must be in 0..101'),
+    ('bag_cli', ['record', 'x', '--domain-id', '500'], '--domain-id 500: must be in 0..101'),
+])
+def test_second_terminal_commands_refuse_bad_input_in_one_line(module, argv, words, capsys):
+    import importlib
+    assert importlib.import_module(f'avc_bringup.{module}').main(argv) == 2
+    err = capsys.readouterr().err
+    assert 'Traceback' not in err and len(err.strip().splitlines()) == 1 and words in err, err
