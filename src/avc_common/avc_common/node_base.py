@@ -100,9 +100,18 @@ class AvcNode(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._diag_timer = self.create_timer(diagnostics_period, self.publish_diagnostics,
                                              clock=self._steady)
-        self._drain_timer = self.create_timer(DRAIN_PERIOD_S,
-                                              lambda: drain_subscriptions(self.subscriptions),
-                                              clock=self._steady)
+        self._drain_timer = self.create_timer(DRAIN_PERIOD_S, self._drain, clock=self._steady)
+
+    def _drain(self) -> None:
+        """The drain timer (:func:`drain_subscriptions`). A take that fails while the context
+        shuts down (a SIGINT/SIGTERM between the timer's wake-up and its call: seen once as a
+        FATAL 'Exception in timers callback' at the end of a rig run) is the shutdown, not an
+        error; while the context is up it still raises."""
+        try:
+            drain_subscriptions(self.subscriptions)
+        except Exception:
+            if self.context.ok():
+                raise
 
     # -- publishers and subscriptions: repeats, AVC_TRACE=1 -------------------------------
     def create_publisher(self, msg_type: Any, topic: str, qos_profile: Any,
