@@ -11,8 +11,9 @@ benchmark, 2 s runs, a change of the secondary path at 1 s ('sign-flip': -S, 'de
 samples of delay, 'gain0.3', 'gain3'), fs = 10 kHz, L = 32, mu_w = 0.01, N = 1 (the paper's
 per-sample form) unless ``--frame``; methods 'modified' (the default configuration, with the
 robustness mechanisms of docs/ALGORITHM.md) and 'modified-plain' (the paper's algorithm as
-printed). Per cell: diverged runs (non-finite e or |e| > 1000 max|d|), stuck runs (|u| at the
-200 N limit over the last 0.5 s), attenuation over the 0.2 s before the change and over the last
+printed). Per cell: diverged runs (the pipeline's rule: non-finite e, |e| > 1000 max|d|, or
+run away against the drive limit, avc_common.runaway), stuck runs (|u| at the 200 N limit over
+the last 0.5 s), attenuation over the 0.2 s before the change and over the last
 0.5 s (10 log10 of d^2/e^2, positive = reduced), and the re-convergence time: from the change
 to the end of the first 10 ms window from which every later window has at least 20 dB of
 attenuation (fir_runs.reconverge_s). Median / worst over the seeds, a failed run counted as the

@@ -150,3 +150,12 @@ def test_recover_rewrites_a_bag_without_metadata(tmp_path: Path) -> None:
     out, counts = recover_bag(bag)
     assert counts['/plant/error'] == 100
     assert bag_cli.main(['info', str(out)]) == 0
+
+
+def test_drive_plant_says_diverged_when_the_loop_runs_away_at_the_drive_limit(capsys) -> None:
+    """The paper's Eriksson baseline replayed on the example bag: ||W|| 7e7, the drive at its
+    200 N limit throughout the last 0.5 s, e 48 dB above d; it said 'diverged False' (the
+    clipped drive keeps |e| below 1000 max |d|). The modified algorithm on the same bag is not."""
+    bag = open_bag(EXAMPLE)
+    assert player.drive_plant(bag, 'eriksson').diverged
+    assert not player.drive_plant(bag).diverged

@@ -315,3 +315,17 @@ def test_a_second_terminal_records_the_running_graph(ros_env, tmp_path) -> None:
         out, _ = launch.communicate(timeout=30)
     assert launch.returncode == 0, out
     assert running.find(root) == []
+
+
+def test_a_launch_whose_loop_runs_away_at_the_drive_limit_exits_4(ros_env, tmp_path) -> None:
+    """The paper's Eriksson baseline on the FIR graph: W grows while the drive sits at its
+    limit and e stays bounded (it exited 0 with 'diverged False'); the launch now says
+    'diverged against the drive limit' and exits 4, as the pipeline calls the same run
+    diverged. Bound: a 1 s lock-step run, ~8 s with start-up here; 120 s on a busy machine."""
+    from avc_bringup.pipeline import RunConfig, run
+    p = launch_cli(tmp_path, ros_env['ROS_DOMAIN_ID'], 'fir-benchmark', '--duration', '1',
+                   '--run', 'method=eriksson')
+    out, _ = p.communicate(timeout=120)
+    assert p.returncode == 4, out
+    assert 'diverged against the drive limit' in out
+    assert run(RunConfig(method='eriksson', duration_s=1.0, frame=100), progress=False).diverged

@@ -54,6 +54,8 @@ from avc_common.frames import FrameError, decode_frame, frame_to_cdr
 from avc_common.node_base import AvcNode, run_node
 from avc_common.params import ConfigParameters
 from avc_common.qos import LOCKSTEP, LOCKSTEP_PUB
+from avc_common.run_tail import SUMMARY_WINDOW_S
+from avc_common.runaway import LimitTail
 from avc_interfaces.msg import SignalFrame
 
 #: Wall-clock period of the watchdog check [s].
@@ -107,6 +109,8 @@ class DriverNode(AvcNode, LifecycleNode):
         self.core: DriveCore | None = None
         self.configure_error = ''
         self.n, self.fs, self.j = cfg.frame_size, cfg.fs, cfg.num_actuators
+        # the drive at its limit over the run's last window (avc_common.runaway, "diverged")
+        self.limit_tail = LimitTail(round(SUMMARY_WINDOW_S * self.fs))
         self._names = [f'u{i}' for i in range(self.j)]
         self.free = cfg.free_running
         # with the watchdog on, the plant side's references tell a restart of its numbering
@@ -294,6 +298,7 @@ class DriverNode(AvcNode, LifecycleNode):
                 u = np.zeros((self.n, self.j))
             else:
                 u = self.core.drive(y, v)
+                self.limit_tail.push(u, self.core.force_limit)
             self._publish(k0, u)
 
     def _publish(self, k0: int, u: np.ndarray) -> None:
@@ -393,6 +398,7 @@ class DriverNode(AvcNode, LifecycleNode):
         else:
             values['drive/state'] = 'unconfigured'
         values['drive/last_first_sample'] = self.last_driven
+        values['drive/at_limit_tail'] = self.limit_tail.fraction()
         return values
 
     def diagnostic_level(self) -> bytes:

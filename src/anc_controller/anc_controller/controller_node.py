@@ -62,6 +62,8 @@ from avc_common.frames import FrameError, decode_frame, decode_secondary_path, f
 from avc_common.join import PaceMonitor
 from avc_common.node_base import AvcNode, run_node, take_queued
 from avc_common.qos import ESTIMATE, ESTIMATE_FREE, LOCKSTEP, LOCKSTEP_PUB
+from avc_common.run_tail import SUMMARY_WINDOW_S
+from avc_common.runaway import GrowthTail
 from avc_interfaces.msg import SecondaryPath, SignalFrame
 
 
@@ -151,6 +153,8 @@ class ControllerNode(AvcNode):
         # identifier is done with every frame before it, with or without an error_w)
         self._last_controlled: int | None = None
         self.pace = PaceMonitor(self.n, self.fs)  # free-running: may a frame adapt W?
+        # ||W|| over the run's last window (avc_common.runaway, "diverged")
+        self.w_growth = GrowthTail(-(-round(SUMMARY_WINDOW_S * self.fs) // self.n))
         self._paced: dict[int, bool] = {}
         self._adapt = False  # free-running: the frame awaiting its update may adapt W
         self.declare_monitors('w_norm')
@@ -293,6 +297,7 @@ class ControllerNode(AvcNode):
             # same order as in the in-process pipeline (bit-identical results)
             e_w, e_s, e = (np.array(e_ws[:, i * k:(i + 1) * k]) for i in range(3))
             self.core.update(e, e_w, e_s)
+            self.w_growth.push(self.core.w_norm)
             self.counters['frames'] += 1
             self._next_control = k0 + self.n
             if self.counters['frames'] % self.monitor_decimation == 0:  # (computed only then)
@@ -310,6 +315,7 @@ class ControllerNode(AvcNode):
         values['w_step_scale'] = self.core.mu_scale
         values['loop_gain'] = self.core.loop_gain
         values['loop_gain_rescales'] = len(self.core.gain_events)
+        values['w_growth_tail'] = self.w_growth.growth()
         return values
 
 

@@ -292,7 +292,11 @@ def _result(run: RunConfig, tap: Any, handle: Any, domain: int, wall: float) -> 
     s_true = _final_secondary_path(run, build_cores(run).plant, total)
     plant_log = handle.processes['plant'].log_path.read_text(errors='replace')
     graph_wall, rtf, rt = _parse_plant_log(plant_log)
-    diverged = metrics.diverged(sig['e'], sig['d'])
+    # the launcher's rule: |e| > 1000 max |d| or non-finite, or the runaway against the drive
+    # limit from the nodes' own summaries (as the pipeline's metrics.ran_away on u and ||W||)
+    from avc_bringup.run_summary import read_summary
+    ran_away = read_summary(Path(handle.log_dir) / 'summary', list(handle.processes)).ran_away
+    diverged = metrics.diverged(sig['e'], sig['d']) or ran_away
     counts = {t: tap.count(t) for t in TOPIC_TYPES}
     return GraphResult(config=run, fs=run.fs, **sig, s_hat=s_hat, s_true=s_true,
                        wall_time_s=graph_wall if graph_wall is not None else wall,

@@ -10,7 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
-#: A run has diverged when |e| exceeds this multiple of max |d| (or any value is non-finite).
+from avc_common.run_tail import SUMMARY_WINDOW_S
+from avc_common.runaway import at_limit_fraction, growth, runaway
+
+#: A run has diverged when |e| exceeds this multiple of max |d| (or any value is non-finite),
+#: or when it ran away against the drive limit (:func:`ran_away`).
 DIVERGENCE_FACTOR = 1000.0
 
 
@@ -62,6 +66,21 @@ def diverged(e: np.ndarray, d: np.ndarray, factor: float = DIVERGENCE_FACTOR) ->
         return True
     bound = factor * float(np.max(np.abs(d))) if d.size else np.inf
     return bool(np.max(np.abs(e), initial=0.0) > bound)
+
+
+def ran_away(e: np.ndarray, d: np.ndarray, u: np.ndarray, drive_limit: float,
+             w_norm: np.ndarray, frame: int, fs: float) -> bool:
+    """The loop running away against the drive limit over the run's last
+    ``SUMMARY_WINDOW_S`` (avc_common.runaway: e above d, the drive at its limit in >= 10 % of
+    the samples, ||W|| still growing): the part of "diverged" that |e| > 1000 max |d| cannot
+    see once the drive clips. ``w_norm`` holds ||W|| per frame of ``frame`` samples."""
+    n = min(round(SUMMARY_WINDOW_S * fs), len(e))
+    if n < 1 or not d.size:
+        return False
+    p_e, p_d = float(np.mean(e[-n:] ** 2)), float(np.mean(d[-n:] ** 2))
+    frames = -(-n // max(frame, 1))  # whole frames, as the driver's LimitTail keeps them
+    return runaway(p_e, p_d, at_limit_fraction(u[-frames * frame:], drive_limit),
+                   growth(w_norm, frames))
 
 
 def to_db(power_ratio: float) -> float:

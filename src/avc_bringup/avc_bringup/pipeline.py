@@ -422,7 +422,9 @@ def run(config: RunConfig, *, snapshots_s: Sequence[float] = (), progress: bool 
     first_frame = n_pre // n
     ctl_part = {name: arr[n_pre:] for name, arr in rec.items()}
     if not is_diverged:
-        is_diverged = metrics.diverged(ctl_part['e'], ctl_part['d'])
+        is_diverged = metrics.diverged(ctl_part['e'], ctl_part['d']) or metrics.ran_away(
+            ctl_part['e'], ctl_part['d'], ctl_part['u'], drive.force_limit,
+            w_norm[first_frame:], n, config.fs)
     return RunResult(config=config, fs=config.fs, **ctl_part, w_norm=w_norm[first_frame:],
                      probe_gain=gain[first_frame:], s_hat=ident.s_hat.copy(),
                      s_true=cores.plant.secondary_path(config.taps), s_hat_snapshots=snapshots,

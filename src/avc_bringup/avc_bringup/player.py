@@ -282,6 +282,14 @@ def result_table(result: Any, title: str) -> str:
         value = s.get(key)
         text = f'{value:.4g}' if isinstance(value, float) else str(value)
         rows.append(f'  {key:<16} {text}')
+    att = s.get('attenuation_db')
+    if s.get('diverged'):
+        rows.append('verdict: DIVERGED (a non-finite or > 1000 x |d| error, or the loop ran away '
+                    'against the drive limit)')
+    elif isinstance(att, float) and att < 1.0:
+        rows.append(f'verdict: did not control ({att:.1f} dB over the last 20 %)')
+    else:
+        rows.append('verdict: controlled')
     return '\n'.join(rows)
 
 

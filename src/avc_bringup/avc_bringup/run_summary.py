@@ -10,7 +10,9 @@ Figures (the sign of the whole project: attenuation in dB = 10 log10(P_d / P_e),
 reduced): the overall attenuation per error sensor over the run's last 0.5 s; for a gearbox
 the attenuation of every controlled order there (:func:`avc_bringup.spectra.harmonic_table`, as
 the demo's table); whether the loop diverged (avc_bringup.metrics.diverged's rule on the whole
-run: a non-finite error, or |e| > 1000 max |d|); refused and missed frames; the driver's state.
+run: a non-finite error, or |e| > 1000 max |d|; or it ran away against the drive limit,
+avc_common.runaway, from the driver's ``drive/at_limit_tail`` and the controller's
+``w_growth_tail``); refused and missed frames; the driver's state.
 A rig without a disturbance model has no d: its attenuation is not known and not claimed.
 
 Exit status (:func:`exit_status`), the first that applies:
@@ -35,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from avc_bringup import metrics, spectra
+from avc_common.runaway import runaway
 
 EXIT_ERRORS = 3
 EXIT_DIVERGED = 4
@@ -54,6 +57,7 @@ class RunSummary:
     orders: list[dict[str, Any]] = field(default_factory=list)
     f_m_hz: float | None = None
     diverged: bool = False
+    ran_away: bool = False  # diverged against the drive limit (avc_common.runaway)
     window_s: float = 0.0
 
     @property
@@ -102,6 +106,19 @@ def read_summary(folder: str | Path, node_names: list[str],
     return out
 
 
+def _runaway(out: RunSummary, e: np.ndarray, d: np.ndarray) -> bool:
+    """The runaway rule on the plant side's window and the driver's and controller's figures of
+    it (diagnostic values ``drive/at_limit_tail``, ``w_growth_tail``); False without them."""
+    at_limit = [doc['values']['drive/at_limit_tail'] for doc in out.nodes.values()
+                if isinstance(doc.get('values', {}).get('drive/at_limit_tail'), (int, float))]
+    growth = [doc['values']['w_growth_tail'] for doc in out.nodes.values()
+              if isinstance(doc.get('values', {}).get('w_growth_tail'), (int, float, str))]
+    if not at_limit or not growth or not len(e):
+        return False
+    return runaway(float(np.mean(e * e)), float(np.mean(d * d)), max(at_limit),
+                   max(float(g) for g in growth))
+
+
 def _read_tail(out: RunSummary, tail: dict[str, np.ndarray]) -> None:
     e, fs = tail['e'], float(tail['fs'])
     nonfinite = int(tail['nonfinite'])
@@ -112,6 +129,8 @@ def _read_tail(out: RunSummary, tail: dict[str, np.ndarray]) -> None:
         return
     d = tail['d']
     out.diverged = nonfinite > 0 or (max_d > 0 and max_e > metrics.DIVERGENCE_FACTOR * max_d)
+    if not out.diverged and _runaway(out, e, d):
+        out.diverged = out.ran_away = True
     if out.diverged or not len(e):
         return
     p_e, p_d = np.mean(e * e, axis=0), np.mean(d * d, axis=0)
@@ -137,6 +156,10 @@ def exit_status(summary: RunSummary, node_status: int) -> tuple[int, str]:
         node, msg = summary.errors[0]
         more = f' (and {len(summary.errors) - 1} more)' if len(summary.errors) > 1 else ''
         return EXIT_ERRORS, f'{node} reported an ERROR: {msg}{more}'
+    if summary.ran_away:
+        return EXIT_DIVERGED, ('the loop diverged against the drive limit (in the last '
+                               f'{summary.window_s:.1f} s the error above the uncontrolled one, '
+                               'the drive at its limit, ||W|| still growing)')
     if summary.diverged:
         return EXIT_DIVERGED, 'the loop diverged (a non-finite error or |e| > 1000 max |d|)'
     if summary.controlled is False:

@@ -130,3 +130,25 @@ def test_the_status_line_reads_the_plant_sides_status(tmp_path: Path,
     assert err[0] == ('[launch] status: 2.00 s simulated, attenuation 15.3 dB (last monitor '
                       'window, positive = reduced), missed frames 3')
     assert 'real-time factor 2.00' in err[1]
+
+
+@pytest.mark.parametrize(('at_limit', 'growth', 'scale', 'ran_away'), [
+    (1.0, 1.5, 3.0, True),     # amplified, pinned, W growing: diverged
+    (1.0, 1.0, 3.0, False),    # W no longer growing: "did not control", not diverged
+    (0.02, 1.5, 3.0, False),   # the drive mostly below its limit
+    (1.0, 1.5, 0.01, False),   # controlled (e far below d)
+])
+def test_a_loop_running_away_against_the_drive_limit_is_diverged(
+        tmp_path: Path, at_limit: float, growth: float, scale: float, ran_away: bool) -> None:
+    """The runaway rule from the driver's and the controller's summaries (their diagnostic
+    values) and the plant side's window: the rule the pipeline applies to u and ||W||."""
+    write_nodes(tmp_path, driver={'values': {'drive/at_limit_tail': at_limit}},
+                controller={'values': {'w_growth_tail': growth}})
+    write_tail(tmp_path, scale)
+    s = rs.read_summary(tmp_path, NODES, ['controller'])
+    assert s.ran_away is ran_away and s.diverged is ran_away
+    got, reason = rs.exit_status(s, 0)
+    if ran_away:
+        assert got == rs.EXIT_DIVERGED and 'against the drive limit' in reason, reason
+    else:
+        assert got != rs.EXIT_DIVERGED
