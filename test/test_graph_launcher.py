@@ -329,3 +329,23 @@ def test_a_launch_whose_loop_runs_away_at_the_drive_limit_exits_4(ros_env, tmp_p
     assert p.returncode == 4, out
     assert 'diverged against the drive limit' in out
     assert run(RunConfig(method='eriksson', duration_s=1.0, frame=100), progress=False).diverged
+
+
+def test_a_node_started_alone_refuses_a_name_it_does_not_declare(ros_env, tmp_path) -> None:
+    """`./avc run anc_controller controller_node --ros-args --params-file F`: a misspelled name
+    in the controller's own section of F (or given with -p) is one line, exit 2, before the node
+    runs (rclpy would ignore it and run on the default); the shared /** section may hold other
+    nodes' names. Bound: the node's start-up (imports, rclpy init), < 30 s on a busy machine."""
+    from avc_bringup.launcher import resolve_executable
+    exe = resolve_executable('anc_controller', 'controller_node')
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('/**:\n  ros__parameters:\n    frame_size: 100\n    mode: free\n'
+                   'controller:\n  ros__parameters:\n    taps_ww: 4\n    mu_w: 0.01\n')
+    for extra in (['--params-file', str(bad)], ['-p', 'mu_ww:=0.1']):
+        p = subprocess.run([str(exe), '--ros-args', *extra], capture_output=True, text=True,
+                           timeout=60)
+        err = p.stderr.strip().splitlines()
+        assert p.returncode == 2, p.stderr
+        assert len(err) == 1 and 'Traceback' not in p.stderr, p.stderr
+        name = 'taps_ww' if extra[0] == '--params-file' else 'mu_ww'
+        assert f"unknown parameter '{name}'" in err[0] and 'did you mean' in err[0], err

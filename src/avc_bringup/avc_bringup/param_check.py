@@ -25,13 +25,13 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import importlib
-import re
 from pathlib import Path
 from typing import Any
 
 import yaml
 
 from avc_common.config import ConfigError, check_value
+from avc_common.params_file import node_sections
 
 #: Parameters rclpy declares on every node.
 ROS_PARAMETERS = frozenset({'use_sim_time', 'start_type_description_service'})
@@ -41,17 +41,6 @@ ROS_PARAMETERS = frozenset({'use_sim_time', 'start_type_description_service'})
 PROJECT_NODES = (('gear_plant_sim', 'plant_node'), ('anc_controller', 'controller_node'),
                  ('secondary_path_id', 'identifier_node'), ('actuator_driver', 'driver_node'),
                  ('actuator_driver', 'bridge_node'))
-
-
-class _RclLoader(yaml.SafeLoader):
-    """YAML as rcl's parameter parser reads it: ``30.0e9`` and ``1e-6`` are doubles (PyYAML's
-    YAML 1.1 rules make them strings)."""
-
-
-_RclLoader.add_implicit_resolver(
-    'tag:yaml.org,2002:float',
-    re.compile(r'^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$'),
-    list('-+0123456789.'))
 
 
 def declared(package: str, executable: str) -> dict[str, tuple[type, dataclasses.Field]] | None:
@@ -66,24 +55,6 @@ def declared(package: str, executable: str) -> dict[str, tuple[type, dataclasses
         return None
     from avc_common.params import parameter_fields
     return {f.name: (cls, f) for cls in configs for f in parameter_fields(cls)}
-
-
-def node_sections(path: str | Path, node: str) -> list[tuple[bool, dict[str, Any]]]:
-    """The ``ros__parameters`` sections of a params file that a node called ``node`` reads, in
-    file order, as (the node's own section by name, else the shared ``/**``; its parameters),
-    the YAML read as rcl reads it. An unreadable file gives none (the node reports it)."""
-    try:
-        doc = yaml.load(Path(path).read_text(), Loader=_RclLoader) or {}
-    except (OSError, yaml.YAMLError):
-        return []
-    out = []
-    if isinstance(doc, dict):
-        for key, section in doc.items():
-            own = str(key).rstrip('/').rsplit('/', 1)[-1] == node
-            if (key == '/**' or own) and isinstance(section, dict) and \
-                    isinstance(section.get('ros__parameters'), dict):
-                out.append((own, section['ros__parameters']))
-    return out
 
 
 def _value_error(cls: type, f: dataclasses.Field, value: Any) -> str | None:

@@ -542,6 +542,42 @@ def warm_logger_caller_lookup() -> None:
     inspect.getframeinfo(sys._getframe())
 
 
+def own_parameter_problems(node: Node, argv: list[str]) -> list[str]:
+    """One line per parameter given to this node by name that it does not declare: in the
+    sections of its own name of its ``--params-file`` files, or as ``-p NAME:=VALUE`` (rclpy
+    would ignore them and run on the default). The shared ``/**`` sections may hold other
+    nodes' parameters and are not checked here (the launcher checks them against every node)."""
+    import difflib
+
+    from avc_common.params_file import command_line_names, node_sections, params_files
+    known = sorted(node.get_parameters_by_prefix(''))
+
+    def unknown(name: str) -> bool:
+        return not (node.has_parameter(name) or node.has_parameter(name.split('.', 1)[0]))
+
+    def hint(name: str) -> str:
+        close = difflib.get_close_matches(name, known, n=1)
+        return f'; did you mean {close[0]!r}?' if close else ''
+
+    def names(params: dict[str, Any], prefix: str = '') -> list[str]:
+        out = []
+        for key, value in params.items():
+            full = f'{prefix}{key}'
+            nested = isinstance(value, dict) and not node.has_parameter(full)
+            out += names(value, full + '.') if nested else [full]
+        return out
+
+    problems = []
+    for path in params_files(argv):
+        for own, params in node_sections(path, node.get_name()):
+            problems += [f'unknown parameter {n!r} in {path} (the {node.get_name()!r} section): '
+                         f'the node does not declare it{hint(n)}'
+                         for n in names(params) if own and unknown(n)]
+    problems += [f'unknown parameter {n!r} on the command line (-p): the node does not declare '
+                 f'it{hint(n)}' for n in command_line_names(argv) if unknown(n)]
+    return problems
+
+
 def run_node(node_cls: type[Node], args: list[str] | None = None) -> int:
     """Run one node until it finishes, fails or is interrupted; return the exit status.
 
@@ -563,6 +599,11 @@ def run_node(node_cls: type[Node], args: list[str] | None = None) -> int:
     profile = _start_profile()
     try:
         node = node_cls()
+        problems = own_parameter_problems(node, list(sys.argv if args is None else args))
+        if problems:
+            for line in problems:
+                print(f'{prog}: error: {line}', file=sys.stderr)
+            return EXIT_CONFIG
         warm_logger_caller_lookup()
         executor = EventsExecutor()
         executor.add_node(node)
