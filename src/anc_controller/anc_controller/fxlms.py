@@ -108,8 +108,8 @@ class ControllerConfig:
                               'path gain, per unit reference power', lo=0.0, hi=1e6)
     newton_force_limit: float = param(
         0.0, "w_step='newton': while the peak |y| of a frame exceeds this [actuator unit], the "
-        "weight of the drive power in the Newton step doubles per frame (from newton_reg; it "
-        'falls by 0.8 per frame below the limit, to 0), so that a path too weak for the '
+        "weight of the drive power in the Newton step doubles per frame (from max(newton_reg, "
+        '1e-6); it falls by 0.8 per frame below the limit, to 0), so that a path too weak for the '
         'disturbance cancels the orders that need the least force instead of winding W up '
         'against the drive limit (anc_controller.newton); 0: off', lo=0.0, hi=1e12)
     order_guard: float = param(

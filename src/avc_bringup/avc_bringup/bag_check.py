@@ -102,7 +102,8 @@ class McapScan:
             t0_ns = min((t for _, t, _ in self.messages), default=0)
         if self.ok:
             crc = (f'{self.crc_checked} of {self.chunks} chunk CRCs verified' if self.crc_checked
-                   else f'{self.chunks} chunks, no CRCs in this file: record structure checked')
+                   else f'{self.chunks} chunk{"s" if self.chunks != 1 else ""}, no CRCs in '
+                   'this file: record structure checked')
             return f'intact ({crc})'
         parts = []
         for d in self.damage:

@@ -151,14 +151,18 @@ def _run(node: Any, args: argparse.Namespace) -> int:
               file=sys.stderr)
         return EXIT_NOTHING
     if args.cmd == 'echo':
-        shown = 0
+        shown, last = 0, time.monotonic()
         while shown < args.count:
             while got and shown < args.count:
                 _, m = got.pop(0)
                 text = frame_line(m) if type_name == SIGNAL_FRAME else str(m)
                 print(text if len(text) <= 400 else text[:397] + '...', flush=True)
-                shown += 1
+                shown, last = shown + 1, time.monotonic()
             if shown < args.count:
+                if time.monotonic() - last > args.wait:  # the publisher went quiet
+                    print(f'avc topic: error: {topic} sent nothing for {args.wait:g} s after '
+                          f'{shown} of {args.count} messages', file=sys.stderr)
+                    return EXIT_NOTHING
                 rclpy.spin_once(node, timeout_sec=0.1)
         return 0
     t_first = got[0][0]
