@@ -33,7 +33,7 @@ from pathlib import Path
 
 from mcap.data_stream import ReadDataStream
 from mcap.records import Channel, Chunk, Message, Schema
-from mcap.stream_reader import breakup_chunk
+from mcap.stream_reader import CRCValidationError, breakup_chunk
 
 MAGIC = b'\x89MCAP0\r\n'
 OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_CHUNK_INDEX, OP_FOOTER = 3, 4, 5, 6, 8, 2
@@ -205,36 +205,36 @@ def _read_record(scan: McapScan, op: int, body: bytes, data: bytes,
                  pos: int) -> tuple[tuple[str, str] | None, int | None]:
     """Take one top-level record into ``scan``: ((kind, detail) if it is damaged, else None;
     a chunk's last message time)."""
+    stream = ReadDataStream(io.BytesIO(body))
     if op == OP_SCHEMA:
-        rec = Schema.read(ReadDataStream(io.BytesIO(body)))
-        scan.schemas[rec.id] = rec.name
+        _take(scan, Schema.read(stream))
     elif op == OP_CHANNEL:
-        rec = Channel.read(ReadDataStream(io.BytesIO(body)))
-        scan.channels[rec.id] = (rec.topic, rec.schema_id)
+        _take(scan, Channel.read(stream))
     elif op == OP_MESSAGE:
-        rec = Message.read(ReadDataStream(io.BytesIO(body)), len(body))
-        scan.messages.append((rec.channel_id, rec.log_time, bytes(rec.data)))
+        _take(scan, Message.read(stream, len(body)))
     elif op == OP_CHUNK:
         scan.chunks += 1
-        chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
+        chunk = Chunk.read(stream)
         crc = struct.unpack_from('<I', data, pos + CHUNK_CRC_OFFSET)[0]
         try:
             records = breakup_chunk(chunk, validate_crc=bool(crc))
-        except ValueError as err:
-            if 'crc' in type(err).__name__.lower() or 'CRC' in str(err):
-                return ('crc', str(err)), None
-            raise
-        if crc:
-            scan.crc_checked += 1
+        except CRCValidationError as err:
+            return ('crc', str(err)), None
+        scan.crc_checked += bool(crc)
         for rec in records:
-            if isinstance(rec, Schema):
-                scan.schemas[rec.id] = rec.name
-            elif isinstance(rec, Channel):
-                scan.channels[rec.id] = (rec.topic, rec.schema_id)
-            elif isinstance(rec, Message):
-                scan.messages.append((rec.channel_id, rec.log_time, bytes(rec.data)))
+            _take(scan, rec)
         return None, chunk.message_end_time
     return None, None
+
+
+def _take(scan: McapScan, rec: object) -> None:
+    """A schema, channel or message record (at the top level or inside a chunk) into scan."""
+    if isinstance(rec, Schema):
+        scan.schemas[rec.id] = rec.name
+    elif isinstance(rec, Channel):
+        scan.channels[rec.id] = (rec.topic, rec.schema_id)
+    elif isinstance(rec, Message):
+        scan.messages.append((rec.channel_id, rec.log_time, bytes(rec.data)))
 
 
 def frame_gaps(first_samples: list[int], frame: int) -> list[tuple[int, int]]:

@@ -530,14 +530,10 @@ def main(argv: list[str] | None = None) -> int:
             meta = json.loads(Path(args.metadata_json).read_text())
         bag_path = Path(args.bag) if os.sep in args.bag else bags_root() / args.bag
         from avc_bringup import running
-        try:
-            domain, namespace, found = running.resolve(os.environ.get('AVC_ROOT', '.'),
-                                                       args.domain_id, args.namespace)
-        except LookupError as err:
-            print(f'avc bag record: error: {err}', file=sys.stderr)
+        attached = running.attach('avc bag record', args.domain_id, args.namespace)
+        if attached is None:
             return 2
-        if found is not None:
-            print(f'avc bag record: attaching to {found.describe()}', file=sys.stderr)
+        domain, namespace = attached
         return record(bag_path, topics, meta, namespace, domain_id=domain)
     except BagError as err:
         print(f'avc bag: error: {err}', file=sys.stderr)

@@ -354,7 +354,7 @@ def effective_parameters(spec: NodeSpec) -> dict[str, Any]:
     """The parameters a node will start with: its params files in order (the ``/**`` section
     and the node's own, by name), then its inline parameters (which win, as on the command
     line). Unreadable files contribute nothing (the node itself reports them)."""
-    from avc_bringup.param_check import node_sections
+    from avc_common.params_file import node_sections
     out: dict[str, Any] = {}
     for path in spec.params:
         for _own, params in node_sections(path, spec.name):

@@ -23,7 +23,6 @@ executables (without ``PARAMETER_CONFIGS``) are not checked. ROS's own parameter
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import importlib
 from pathlib import Path
 from typing import Any
@@ -31,7 +30,7 @@ from typing import Any
 import yaml
 
 from avc_common.config import ConfigError, check_value
-from avc_common.params_file import node_sections
+from avc_common.params_file import did_you_mean, node_sections
 
 #: Parameters rclpy declares on every node.
 ROS_PARAMETERS = frozenset({'use_sim_time', 'start_type_description_service'})
@@ -68,12 +67,6 @@ def _value_error(cls: type, f: dataclasses.Field, value: Any) -> str | None:
     return None
 
 
-def _hint(name: str, known: Any) -> str:
-    """'; did you mean X?' with the declared name closest to ``name``, or ''."""
-    close = difflib.get_close_matches(name, sorted(known), n=1)
-    return f'; did you mean {close[0]!r}?' if close else ''
-
-
 def check_graph(graph: Any, explicit: set[tuple[str, str]] = frozenset()) -> list[str]:
     """One message per problem of ``graph`` (a launcher Graph, overrides applied); [] if none.
 
@@ -102,10 +95,10 @@ def check_graph(graph: Any, explicit: set[tuple[str, str]] = frozenset()) -> lis
                                 problems.append(f'{where}, node {spec.name!r}: {msg}')
                     elif own:
                         problems.append(f'{where}: node {spec.name!r} has no parameter '
-                                        f'{name!r}{_hint(name, table)}')
+                                        f'{name!r}{did_you_mean(name, table)}')
                     elif name not in anywhere:
                         problems.append(f'{where}: no node has a parameter {name!r}'
-                                        f'{_hint(name, anywhere)}')
+                                        f'{did_you_mean(name, anywhere)}')
         for name, value in spec.parameters.items():
             where = '--set' if (spec.name, name) in explicit else 'graph parameter'
             if name in ROS_PARAMETERS:
@@ -114,10 +107,10 @@ def check_graph(graph: Any, explicit: set[tuple[str, str]] = frozenset()) -> lis
                 if ('*', name) in explicit:  # --set '*.NAME': for the nodes that declare it
                     if not any(name in (t or {}) for t in tables.values()):
                         problems.append(f"--set '*.{name}': no node of the graph has a "
-                                        f'parameter {name!r}{_hint(name, anywhere)}')
+                                        f'parameter {name!r}{did_you_mean(name, anywhere)}')
                     continue
                 problems.append(f'{where}: node {spec.name!r} has no parameter {name!r}'
-                                f'{_hint(name, table)}')
+                                f'{did_you_mean(name, table)}')
                 continue
             msg = _value_error(*table[name], value)
             if msg:

@@ -123,4 +123,21 @@ def resolve(root: str | Path, domain_id: int | None, namespace: str | None,
     return found.domain_id, found.namespace if namespace is None else namespace, found
 
 
-__all__ = ['RunningGraph', 'choose', 'find', 'register', 'registry', 'resolve', 'unregister']
+def attach(prog: str, domain_id: int | None,
+           namespace: str | None) -> tuple[int | None, str] | None:
+    """:func:`resolve` for a command of a second terminal (``prog``: its name in messages),
+    under ``$AVC_ROOT``: (domain, namespace), saying on stderr which launch it attaches to;
+    None after a one-line error on stderr."""
+    import sys
+    try:
+        domain, ns, found = resolve(os.environ.get('AVC_ROOT', '.'), domain_id, namespace)
+    except LookupError as err:
+        print(f'{prog}: error: {err}', file=sys.stderr)
+        return None
+    if found is not None:
+        print(f'{prog}: attaching to {found.describe()}', file=sys.stderr)
+    return domain, ns
+
+
+__all__ = ['RunningGraph', 'attach', 'choose', 'find', 'register', 'registry', 'resolve',
+           'unregister']

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import os
 import sys
 import time
 from typing import Any
@@ -100,14 +99,10 @@ def main(argv: list[str] | None = None) -> int:
     if bad:
         print(f'avc topic: error: {", ".join(bad)}: must be positive', file=sys.stderr)
         return 2
-    try:
-        domain, namespace, found = running.resolve(os.environ.get('AVC_ROOT', '.'),
-                                                   args.domain_id, args.namespace)
-    except LookupError as err:
-        print(f'avc topic: error: {err}', file=sys.stderr)
+    attached = running.attach('avc topic', args.domain_id, args.namespace)
+    if attached is None:
         return 2
-    if found is not None:
-        print(f'avc topic: attaching to {found.describe()}', file=sys.stderr)
+    domain, namespace = attached
     import rclpy
     ros_args = ['--ros-args', '-r', f'__ns:={namespace}'] if namespace else None
     rclpy.init(args=ros_args, **({} if domain is None else {'domain_id': domain}))

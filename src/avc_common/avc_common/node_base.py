@@ -56,6 +56,7 @@ from std_msgs.msg import Float64
 from avc_common.config import ConfigError, param
 from avc_common.join import FrameJoin
 from avc_common.params import ConfigParameters
+from avc_common.params_file import command_line_names, did_you_mean, node_sections, params_files
 from avc_common.qos import MONITOR
 from avc_common.run_tail import SUMMARY_ENV, RunTail
 from avc_common.topic_trace import TRACE_ENV, TopicTrace, first_sample_of
@@ -547,17 +548,10 @@ def own_parameter_problems(node: Node, argv: list[str]) -> list[str]:
     sections of its own name of its ``--params-file`` files, or as ``-p NAME:=VALUE`` (rclpy
     would ignore them and run on the default). The shared ``/**`` sections may hold other
     nodes' parameters and are not checked here (the launcher checks them against every node)."""
-    import difflib
-
-    from avc_common.params_file import command_line_names, node_sections, params_files
-    known = sorted(node.get_parameters_by_prefix(''))
+    known = list(node.get_parameters_by_prefix(''))
 
     def unknown(name: str) -> bool:
         return not (node.has_parameter(name) or node.has_parameter(name.split('.', 1)[0]))
-
-    def hint(name: str) -> str:
-        close = difflib.get_close_matches(name, known, n=1)
-        return f'; did you mean {close[0]!r}?' if close else ''
 
     def names(params: dict[str, Any], prefix: str = '') -> list[str]:
         out = []
@@ -571,10 +565,10 @@ def own_parameter_problems(node: Node, argv: list[str]) -> list[str]:
     for path in params_files(argv):
         for own, params in node_sections(path, node.get_name()):
             problems += [f'unknown parameter {n!r} in {path} (the {node.get_name()!r} section): '
-                         f'the node does not declare it{hint(n)}'
+                         f'the node does not declare it{did_you_mean(n, known)}'
                          for n in names(params) if own and unknown(n)]
     problems += [f'unknown parameter {n!r} on the command line (-p): the node does not declare '
-                 f'it{hint(n)}' for n in command_line_names(argv) if unknown(n)]
+                 f'it{did_you_mean(n, known)}' for n in command_line_names(argv) if unknown(n)]
     return problems
 
 

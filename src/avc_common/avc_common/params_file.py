@@ -10,7 +10,9 @@ misspelled ``taps_ww`` ran on the default. Both read the files with :func:`node_
 
 from __future__ import annotations
 
+import difflib
 import re
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -46,30 +48,34 @@ def node_sections(path: str | Path, node: str) -> list[tuple[bool, dict[str, Any
     return out
 
 
-def params_files(argv: list[str]) -> list[str]:
-    """The ``--params-file`` paths of a node's command line (inside ``--ros-args``)."""
+def did_you_mean(name: str, known: Iterable[str]) -> str:
+    """'; did you mean X?' with the declared name closest to ``name``, or ''."""
+    close = difflib.get_close_matches(name, sorted(known), n=1)
+    return f'; did you mean {close[0]!r}?' if close else ''
+
+
+def _ros_args_values(argv: list[str], flags: tuple[str, ...]) -> list[str]:
+    """The values following any of ``flags`` inside the ``--ros-args`` parts of ``argv``."""
     out, inside = [], False
     for i, a in enumerate(argv):
         if a == '--ros-args':
             inside = True
         elif a == '--':
             inside = False
-        elif inside and a == '--params-file' and i + 1 < len(argv):
+        elif inside and a in flags and i + 1 < len(argv):
             out.append(argv[i + 1])
     return out
 
 
+def params_files(argv: list[str]) -> list[str]:
+    """The ``--params-file`` paths of a node's command line (inside ``--ros-args``)."""
+    return _ros_args_values(argv, ('--params-file',))
+
+
 def command_line_names(argv: list[str]) -> list[str]:
     """The names of the ``-p NAME:=VALUE`` parameters of a node's command line."""
-    out, inside = [], False
-    for i, a in enumerate(argv):
-        if a == '--ros-args':
-            inside = True
-        elif a == '--':
-            inside = False
-        elif inside and a in ('-p', '--param') and i + 1 < len(argv) and ':=' in argv[i + 1]:
-            out.append(argv[i + 1].split(':=', 1)[0])
-    return out
+    return [v.split(':=', 1)[0] for v in _ros_args_values(argv, ('-p', '--param'))
+            if ':=' in v]
 
 
-__all__ = ['RclLoader', 'command_line_names', 'node_sections', 'params_files']
+__all__ = ['RclLoader', 'command_line_names', 'did_you_mean', 'node_sections', 'params_files']

@@ -28,13 +28,19 @@ AT_LIMIT_MIN = 0.1
 W_GROWTH_MIN = 1.2
 
 
+def at_limit_count(u: np.ndarray, limit: float) -> int:
+    """Samples of u (N, J) with some actuator at ``limit`` (0 for no finite positive limit)."""
+    u = np.asarray(u, dtype=float)
+    if not len(u) or not math.isfinite(limit) or limit <= 0:
+        return 0
+    return int(np.count_nonzero(np.any(np.abs(u.reshape(len(u), -1)) >= limit * (1.0 - 1e-12),
+                                       axis=1)))
+
+
 def at_limit_fraction(u: np.ndarray, limit: float) -> float:
     """Fraction of the samples of u (N, J) with some actuator at ``limit`` (0 for no samples
     or no finite limit)."""
-    u = np.asarray(u, dtype=float).reshape(len(u), -1) if len(u) else np.zeros((0, 1))
-    if not len(u) or not math.isfinite(limit) or limit <= 0:
-        return 0.0
-    return float(np.mean(np.any(np.abs(u) >= limit * (1.0 - 1e-12), axis=1)))
+    return at_limit_count(u, limit) / len(u) if len(u) else 0.0
 
 
 def growth(w_norms: np.ndarray, tail_frames: int) -> float:
@@ -67,8 +73,7 @@ class LimitTail:
 
     def push(self, u: np.ndarray, limit: float) -> None:
         """One drive frame u (N, J) and the binding force limit."""
-        n = len(u)
-        hits = round(at_limit_fraction(u, limit) * n) if n else 0
+        n, hits = len(u), at_limit_count(u, limit)
         self._frames.append((n, hits))
         self._n, self._hits = self._n + n, self._hits + hits
         while len(self._frames) > 1 and self._n - self._frames[0][0] >= self.keep:
@@ -101,5 +106,5 @@ class GrowthTail:
         return growth(np.array([self._before, *self._tail]), len(self._tail))
 
 
-__all__ = ['AT_LIMIT_MIN', 'W_GROWTH_MIN', 'GrowthTail', 'LimitTail', 'at_limit_fraction',
-           'growth', 'runaway']
+__all__ = ['AT_LIMIT_MIN', 'W_GROWTH_MIN', 'GrowthTail', 'LimitTail', 'at_limit_count',
+           'at_limit_fraction', 'growth', 'runaway']
