@@ -8,7 +8,10 @@ Every test gets (autouse):
 * a timeout (120 s unless the test sets ``@pytest.mark.timeout``);
 * a final check that no child process of the test process remains and that no Fast DDS
   shared-memory file (``/dev/shm/fastrtps_*``, ``sem.fastrtps_*``) created during the test is left
-  unused (both are cleaned up, then the test fails).
+  unused (both are cleaned up, then the test fails). A port file that no process holds
+  (reference count 0: Fast DDS's own race when participants end cleanly together,
+  avc_bringup.isolation.orphan_ports) is removed and reported, not failed: no process of the
+  test leaked it (a killed one keeps its references).
 
 Fixtures: ``ros`` (an rclpy context in the test process, with test nodes and ``spin_until``) and
 ``procs`` (start processes with per-process log files; stopped with SIGINT, SIGTERM, SIGKILL).
@@ -30,6 +33,8 @@ from avc_bringup.isolation import (  # shared with avc_bringup.faults (fault ben
     claim_domain_id,
     fastdds_shm_clean,
     kill_tree,
+    orphan_ports,
+    remove_shm,
     shm_files,
     stale_shm,
 )
@@ -88,9 +93,14 @@ def ros_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[dict[st
             kill_tree(left)
             problems.append(f'child processes left behind: {left}')
         stale = stale_shm(before)
-        if stale:
-            problems.append(f'Fast DDS shared-memory files left behind: {sorted(stale)}')
+        orphans = orphan_ports(stale)
+        if orphans:  # Fast DDS's own clean-exit race (isolation.orphan_ports), not a leak
+            print(f'\nremoved Fast DDS port files that no process holds: {remove_shm(orphans)}')
+        if stale - orphans:
+            problems.append('Fast DDS shared-memory files left behind (held by a process that '
+                            f'ended without releasing them): {sorted(stale - orphans)}')
             fastdds_shm_clean()
+            remove_shm({n for n in stale_shm(before) if n.startswith('fastrtps_port')})
         assert not problems, '; '.join(problems)
     finally:
         kill_tree(child_pids())

@@ -10,6 +10,10 @@ launcher sets for that graph), and checks the three rules that keep such a loop 
   identify that frame) ends the wait at once;
 * with two references queued and the update still missing, only the newest is controlled: the
   older one's drive is already past due.
+
+And against the bridge's order (reference[k] with error[k]): one late update does not make the
+controller wait from then on, and a dead identifier does not halve the control rate
+(anc_controller.update_wait).
 """
 
 from __future__ import annotations
@@ -27,51 +31,68 @@ N = 10
 FS = 10_000.0
 
 
+class FakePlantSide:
+    """The test process as the plant side and the identifier of a controller started by its
+    installed executable (free-running, ``reference_leads`` as given)."""
+
+    def __init__(self, ros, procs, tmp_path, reference_leads: bool) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.qos import QoSProfile
+
+        from avc_common.qos import ESTIMATE_PUB, LOCKSTEP, LOCKSTEP_PUB
+        from avc_interfaces.msg import SecondaryPath, SignalFrame
+
+        self.ros, self.procs = ros, procs
+        params = write_params(tmp_path / 'controller.yaml', {
+            'frame_size': N, 'control_subscribers': 1, 'match_timeout_s': 60.0,
+            'free_running': True, 'reference_leads': reference_leads})
+        self.proc = procs.start('controller', [
+            str(resolve_executable('anc_controller', 'controller_node')), '--ros-args',
+            '--params-file', str(params)])
+        node = ros.node('leading_plant' if reference_leads else 'bridge_side')
+        self.pubs = {t: node.create_publisher(cls, t, qos) for t, cls, qos in (
+            ('plant/reference', SignalFrame, LOCKSTEP_PUB),
+            ('spid/error_w', SignalFrame, LOCKSTEP_PUB),
+            ('spid/estimate', SecondaryPath, ESTIMATE_PUB))}
+        self.controls: list[int] = []
+        node.create_subscription(SignalFrame, 'anc/control',
+                                 lambda m: self.controls.append(int(m.first_sample) // N),
+                                 LOCKSTEP)
+        self.diags: list[dict[str, str]] = []
+        node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: self.diags.extend(
+            {kv.key: kv.value for kv in s.values} for s in m.status
+            if s.hardware_id == 'controller'), QoSProfile(depth=50))
+        ros.spin_until(lambda: (all(p.get_subscription_count() for p in self.pubs.values())
+                                and node.count_publishers('anc/control'))
+                       or self.proc.poll() is not None, 60, 'the controller to match')
+        assert self.proc.poll() is None, procs.log('controller')
+        self.x = np.sin(2 * np.pi * 500 * np.arange(200 * N) / FS)[:, None]
+        self.s_hat = np.full((1, 1, 32), 0.01)
+
+    def reference(self, k: int) -> None:
+        self.pubs['plant/reference'].publish(
+            encode_frame(self.x[k * N:(k + 1) * N], k * N, FS))
+
+    def error_w(self, k: int) -> None:
+        self.pubs['spid/error_w'].publish(encode_frame(np.full((N, 3), 0.1), k * N, FS))
+
+    def estimate(self, valid_from_frame: int) -> None:
+        self.pubs['spid/estimate'].publish(
+            encode_secondary_path(self.s_hat, valid_from_frame * N, FS))
+
+    def controlled(self, want: list[int], what: str) -> None:
+        self.ros.spin_until(lambda: len(self.controls) >= len(want)
+                            or self.proc.poll() is not None, 20, what)
+        assert self.controls == want, (self.controls, self.procs.log('controller')[-2000:])
+
+
 @pytest.mark.timeout(120)
 def test_free_running_controller_keeps_a_leading_reference_source_on_time(ros, procs,
                                                                           tmp_path) -> None:
-    from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.qos import QoSProfile
-
-    from avc_common.qos import ESTIMATE_PUB, LOCKSTEP, LOCKSTEP_PUB
-    from avc_interfaces.msg import SecondaryPath, SignalFrame
-
-    params = write_params(tmp_path / 'controller.yaml', {
-        'frame_size': N, 'control_subscribers': 1, 'match_timeout_s': 60.0,
-        'free_running': True, 'reference_leads': True})
-    proc = procs.start('controller', [str(resolve_executable('anc_controller', 'controller_node')),
-                                      '--ros-args', '--params-file', str(params)])
-    node = ros.node('leading_plant')
-    pubs = {t: node.create_publisher(cls, t, qos) for t, cls, qos in (
-        ('plant/reference', SignalFrame, LOCKSTEP_PUB), ('spid/error_w', SignalFrame, LOCKSTEP_PUB),
-        ('spid/estimate', SecondaryPath, ESTIMATE_PUB))}
-    controls: list[int] = []
-    node.create_subscription(SignalFrame, 'anc/control',
-                             lambda m: controls.append(int(m.first_sample) // N), LOCKSTEP)
-    diags: list[dict[str, str]] = []
-    node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: diags.extend(
-        {kv.key: kv.value for kv in s.values} for s in m.status if s.hardware_id == 'controller'),
-        QoSProfile(depth=50))
-    ros.spin_until(lambda: (all(p.get_subscription_count() for p in pubs.values())
-                            and node.count_publishers('anc/control')) or proc.poll() is not None,
-                   60, 'the controller to match')
-    assert proc.poll() is None, procs.log('controller')
-
-    x = np.sin(2 * np.pi * 500 * np.arange(10 * N) / FS)[:, None]
-    s_hat = np.full((1, 1, 32), 0.01)
-
-    def reference(k: int) -> None:
-        pubs['plant/reference'].publish(encode_frame(x[k * N:(k + 1) * N], k * N, FS))
-
-    def error_w(k: int) -> None:
-        pubs['spid/error_w'].publish(encode_frame(np.full((N, 3), 0.1), k * N, FS))
-
-    def estimate(valid_from_frame: int) -> None:
-        pubs['spid/estimate'].publish(encode_secondary_path(s_hat, valid_from_frame * N, FS))
-
-    def controlled(want: list[int], what: str) -> None:
-        ros.spin_until(lambda: len(controls) >= len(want) or proc.poll() is not None, 20, what)
-        assert controls == want, (controls, procs.log('controller')[-2000:])
+    side = FakePlantSide(ros, procs, tmp_path, reference_leads=True)
+    proc, controls, diags = side.proc, side.controls, side.diags
+    reference, error_w, estimate, controlled = (side.reference, side.error_w, side.estimate,
+                                                side.controlled)
 
     estimate(0)
     reference(0)
@@ -97,3 +118,28 @@ def test_free_running_controller_keeps_a_leading_reference_source_on_time(ros, p
     assert proc.poll() is None, procs.log('controller')
     assert int(diags[-1]['updates_lost']) == 2, diags[-1]  # frames 1 and 2
     assert controls == [0, 1, 2, 4]
+
+
+@pytest.mark.timeout(120)
+def test_a_late_update_then_a_dead_identifier_still_controls_every_frame(ros, procs,
+                                                                          tmp_path) -> None:
+    """The bridge's order (reference[k] with error[k]): one update that comes after its next
+    reference (a busy host) must not make the controller wait for updates from then on. It
+    did: when the identifier then died, only every other reference was controlled (the wait
+    ended at the second one; seen in a fault run: the driver re-aligned every other frame)."""
+    side = FakePlantSide(ros, procs, tmp_path, reference_leads=False)
+    side.estimate(0)
+    side.reference(0)
+    side.controlled([0], 'control of frame 0')
+    side.reference(1)  # the update of frame 0 is not there yet: frame 1 is controlled at once
+    side.controlled([0, 1], 'control of frame 1 without waiting')
+    side.error_w(0)  # late once (after reference[1]): counted, not a reason to wait
+    # the identifier dies: references only, each sent once the one before was controlled (a
+    # controller that waits for the update never controls the next one: the wait is ended only
+    # by a second queued reference)
+    for k in range(2, 12):
+        side.reference(k)
+        side.controlled(list(range(k + 1)), f'control of frame {k}, no update coming')
+    side.ros.spin_until(lambda: (side.diags and int(side.diags[-1].get('updates_lost', 0)) >= 10)
+                        or side.proc.poll() is not None, 10, 'the diagnostics')
+    assert side.diags[-1]['updates_trail'] == 'False', side.diags[-1]

@@ -13,9 +13,17 @@ from pathlib import Path
 
 import pytest
 
+from avc_bringup.isolation import SHM, port_references, shm_in_use
 from avc_bringup.launcher import load_graph, start_graph
 
 LOCK_DIR = Path('/tmp/avc-domain-locks')  # the same locks as conftest.claim_domain_id
+
+
+def live_port_references() -> dict[str, int | None]:
+    """The reference counts of the Fast DDS port files that live processes map now."""
+    used = shm_in_use()
+    return {n: port_references(SHM / n) for n in used
+            if n.startswith('fastrtps_port') and n[13:].isdigit()}
 
 
 @contextlib.contextmanager
@@ -61,10 +69,13 @@ def test_two_graphs_in_their_own_domains_do_not_see_each_other(ros, ros_env, tmp
         b = start_graph(graph_b, domain_id=other, log_dir=tmp_path / 'b', duration=1.0,
                         sets=['*.match_timeout_s=60'])
         seen: set[str] = set()
+        live_ports: dict[str, int | None] = {}
         try:
             def both_done() -> bool:
                 seen.update(ns.rstrip('/') + '/' + n
                             for n, ns in node.get_node_names_and_namespaces())
+                if not live_ports and len(seen) >= 4 and a.poll() is None:
+                    live_ports.update(live_port_references())
                 return a.poll() is not None and b.poll() is not None
 
             ros.spin_until(both_done, 90, 'both graphs')
@@ -81,6 +92,9 @@ def test_two_graphs_in_their_own_domains_do_not_see_each_other(ros, ros_env, tmp
     # this domain saw its own nodes, never the other graph's
     assert {'/plant', '/controller', '/identifier', '/driver'} & seen, seen
     assert not [n for n in seen if n.startswith('/other')], seen
+    # the layout isolation.orphan_ports reads (Fast DDS 2.14's PortNode): every port file a live
+    # process holds reads as held (a count >= 1, its own port id)
+    assert live_ports and all(n is not None and n >= 1 for n in live_ports.values()), live_ports
     # nothing is left behind: no node process, no child of the test
     for handle in (a, b):
         assert all(rc is not None for rc in handle.returncodes().values())

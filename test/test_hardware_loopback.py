@@ -78,6 +78,22 @@ def bridge_summary(handle) -> str:
     return lines[-1] if lines else ''
 
 
+def dump_stacks(handle, nodes: list[str]) -> str:
+    """Have the nodes write every thread's stack to their logs (SIGUSR1: faulthandler,
+    avc_common.node_base.run_node); return those stacks (for a failure's message)."""
+    sizes = {n: handle.processes[n].log_path.stat().st_size for n in nodes}
+    for n in nodes:
+        if handle.processes[n].returncode is None:
+            handle.processes[n].popen.send_signal(signal.SIGUSR1)
+    time.sleep(1.0)
+    out = []
+    for n in nodes:
+        with open(handle.processes[n].log_path, errors='replace') as f:
+            f.seek(sizes[n])
+            out.append(f'--- {n}:\n{f.read()[-4000:]}')
+    return 'the nodes\' threads:\n' + '\n'.join(out)
+
+
 def watchdog_trips(handle) -> list[str]:
     """The driver's watchdog trips of a run (log lines)."""
     return log_lines(handle, 'driver', 'watchdog: no valid control frame')
@@ -173,9 +189,13 @@ def test_estop_latches_and_the_watchdog_zeroes_a_dead_controller(ros, ros_env,
         time.sleep(0.01)
         ros.spin_until(lambda: time.monotonic() - t_kill > 1.0, 5, 'one second after the kill')
         last = drive.last()
-        assert last > k_reset + 20 * N and drive.t[last] > t_kill + 0.8, 'drive frames stopped'
-        zero_from = min(k for k in drive.data if k > k_reset
-                        and all(np.all(drive.data[j] == 0) for j in drive.data if j >= k))
+        zeros = [k for k in drive.data if k > k_reset
+                 and all(np.all(drive.data[j] == 0) for j in drive.data if j >= k)]
+        if not (last > k_reset + 20 * N and drive.t[last] > t_kill + 0.8 and zeros):
+            raise AssertionError(f'the drive frames stopped at frame {last // N} or did not '
+                                 f'end at zero ({len(drive.data)} frames seen); '
+                                 + dump_stacks(handle, ['plant', 'driver', 'identifier']))
+        zero_from = min(zeros)
         # in the graph's time (the bridge's frames are paced by the clock: frame k at k N / fs),
         # not in this process's, whose callbacks may run late on a loaded machine
         t_zero = (zero_from - k_kill) / FS

@@ -30,17 +30,18 @@ update of a frame whose ``spid/error_w`` has not come when the next reference fr
 bridge, which publishes reference[k] with error[k]). A source that publishes reference[k+1] with
 error[k] instead (the plant node in ``mode: free``: it steps frame k on its tick, then gives the
 graph a whole period for drive[k+1]) always has the next reference first; told so
-(``reference_leads``, set by the launcher) or once an update is seen to trail its next reference
-that way (``updates_trail``), the controller waits for it while only one newer reference is queued,
-and gives it up at the second (then only the newest reference is controlled: the others' drive is
-already past due) or as soon as an estimate valid after that frame comes without it (the identifier
-did not identify the frame and sends no error_w for it); references that do not continue the last
-controlled one (a gap, a restarted plant side) restart the filter lines from zero
-(``line_restarts``). Of a backlog of reference frames (a stall, or the queue of a restarted
-controller) only the newest two are controlled (``references_dropped``): the drive of a frame is due
-at the bridge before the next frame's reference. W is kept: the rig and its paths are the same, so
-control resumes at once (a restarted controller starts from W = 0, as at any start). W adapts only
-on frames whose reference came paced by the device clock (avc_common.join.PaceMonitor;
+(``reference_leads``, set by the launcher) or once updates are seen to trail their next reference
+that way (anc_controller.update_wait: a few frames in a row, not one late update of a busy host, and
+not while the updates are missing: a dead identifier), the controller waits for it while only one
+newer reference is queued, and gives it up at the second (then only the newest reference is
+controlled: the others' drive is already past due) or as soon as an estimate valid after that frame
+comes without it (the identifier did not identify the frame and sends no error_w for it); references
+that do not continue the last controlled one (a gap, a restarted plant side) restart the filter
+lines from zero (``line_restarts``). Of a backlog of reference frames (a stall, or the queue of a
+restarted controller) only the newest two are controlled (``references_dropped``): the drive of a
+frame is due at the bridge before the next frame's reference. W is kept: the rig and its paths are
+the same, so control resumes at once (a restarted controller starts from W = 0, as at any start). W
+adapts only on frames whose reference came paced by the device clock (avc_common.join.PaceMonitor;
 ``updates_unpaced`` otherwise): a backlog replayed after a link outage was never driven, its errors
 would push W the wrong way.
 """
@@ -57,6 +58,7 @@ import numpy as np
 import yaml
 
 from anc_controller.fxlms import AdaptiveController, ControllerConfig
+from anc_controller.update_wait import UpdateWait
 from avc_common.config import ConfigError, param
 from avc_common.frames import FrameError, decode_frame, decode_secondary_path, frame_to_cdr
 from avc_common.join import PaceMonitor
@@ -147,8 +149,7 @@ class ControllerNode(AvcNode):
         self._s_hat: np.ndarray | None = None  # free-running: the newest estimate
         self._awaiting: int | None = None  # free-running: frame controlled, update not yet done
         self._skipped: int | None = None  # free-running: the last frame whose update was given up
-        self._updates_trail = cfg.reference_leads  # free-running: updates come after the
-        # next reference
+        self.wait = UpdateWait(cfg.reference_leads)  # free-running: wait for the update?
         self._identified_to = 0  # free-running: valid_from of the newest estimate (the
         # identifier is done with every frame before it, with or without an error_w)
         self._last_controlled: int | None = None
@@ -221,7 +222,7 @@ class ControllerNode(AvcNode):
                 self.join_update.refuse('error_w', err)
                 return
             if frame.first_sample == self._skipped:  # it came, just after the next reference
-                self._updates_trail = True
+                self.wait.came_late()
             self._update(self.join_update.offer('error_w', frame))
             return
         self._update(self.join_update.offer('error_w', raw))
@@ -251,7 +252,7 @@ class ControllerNode(AvcNode):
                 # the identifier publishes the estimate for the next frame after error_w, and
                 # without one for a frame it did not identify (a resync, an unpaced frame)
                 given_up = self._identified_to > self._awaiting
-                if self._updates_trail and len(self._ready) < 2 and not given_up:
+                if self.wait.should_wait() and len(self._ready) < 2 and not given_up:
                     return  # this source sends the next reference first: the update is near
                 # a newer reference is here and the update is not: control it now (on time
                 # for the bridge) and do without that update (it normally comes within ~1 ms of
@@ -259,7 +260,8 @@ class ControllerNode(AvcNode):
                 self.core.skip_update()
                 self.counters['updates_lost'] += 1
                 self._skipped, self._awaiting = self._awaiting, None
-            if self._updates_trail:
+                self.wait.given_up()
+            if self.wait.trails:
                 # this source publishes reference[k + 1] at the tick that takes drive[k]: with
                 # a newer reference here, this one's drive is already past due (controlling it
                 # anyway kept the loop one frame late for as long as no update came)
@@ -288,6 +290,7 @@ class ControllerNode(AvcNode):
                     self.counters['updates_dropped'] += 1
                     continue
                 self._awaiting = None
+                self.wait.arrived(after_next_reference=bool(self._ready))
                 if not self._adapt:  # its reference came in a burst: its drive was not applied
                     self.core.skip_update()
                     self.counters['updates_unpaced'] += 1
@@ -316,6 +319,9 @@ class ControllerNode(AvcNode):
         values['loop_gain'] = self.core.loop_gain
         values['loop_gain_rescales'] = len(self.core.gain_events)
         values['w_growth_tail'] = self.w_growth.growth()
+        if self.free:
+            values['updates_trail'] = self.wait.trails
+            values['updates_missing_run'] = self.wait.missing
         return values
 
 

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from avc_bringup.bag_check import frame_gaps, scan_mcap
+from avc_bringup.isolation import clean_after_kill, shm_files
 from avc_bringup.recorder import BagError
 
 SIGNAL_FRAME = 'avc_interfaces/msg/SignalFrame'
@@ -323,8 +324,10 @@ def bags_root() -> Path:
 class RecordingProcess:
     """The recorder process of ``./avc launch --record`` (``./avc bag record``)."""
 
-    def __init__(self, bag: Path, popen: subprocess.Popen, log_path: Path) -> None:
+    def __init__(self, bag: Path, popen: subprocess.Popen, log_path: Path,
+                 shm_before: set[str]) -> None:
         self.bag, self.popen, self.log_path = bag, popen, log_path
+        self._shm_before = shm_before  # Fast DDS files before it started (cleaned after a kill)
 
     def wait_ready(self, timeout: float = 30.0) -> bool:
         """Wait until the recorder subscribed its topics (its log says so); False if it ended
@@ -348,8 +351,7 @@ class RecordingProcess:
             except subprocess.TimeoutExpired:
                 self.popen.kill()
                 self.popen.wait(5)
-                from avc_bringup.launcher import _fastdds_shm_clean
-                _fastdds_shm_clean()
+                clean_after_kill(self._shm_before)
         return int(self.popen.returncode)
 
 
@@ -380,10 +382,11 @@ def start_recording(graph: Any, name: str | None, domain_id: int, log_dir: Path,
                ROS_AUTOMATIC_DISCOVERY_RANGE=os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE',
                                                             'LOCALHOST'), PYTHONUNBUFFERED='1')
     log_path = log_dir / 'recorder.log'
+    before = shm_files()
     with open(log_path, 'w') as log:
         popen = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log,
                                  stderr=subprocess.STDOUT, env=env, start_new_session=True)
-    return RecordingProcess(bag, popen, log_path)
+    return RecordingProcess(bag, popen, log_path, before)
 
 
 # -- the recorder process ----------------------------------------------------------------------

@@ -19,6 +19,11 @@ caller (:class:`FaultRig`) reads the file while the run goes on, injects the fau
   of N / fs: the bridge is paced by its clock, this process may run late);
 * ``uncontrolled_frames``: output frames from the fault up to the last zero one (held, zero or
   ramp: not driven by fresh control); 0 if the output never went to zero;
+* ``drive_zero_frames``: frames of ``actuator/drive`` after the fault that are zero: the driver
+  itself not driving (a fault, its ramp, disabled);
+* ``late_zero_frames``: zero output frames after the fault whose drive frame was not zero (or
+  never came): the bridge's miss policy (``max_held_frames`` late frames in a row held, then
+  zero), i.e. the chain was late on the host, not control lost;
 * ``recovered_s``: wall time from the restart (or link restore) to the first of 10
   consecutive frames (0.1 s) attenuated by >= 20 dB (d^2 / e^2 per frame);
 * ``tap_gaps``: frames of ``plant/error`` the observer did not get (a clean stop loses none);
@@ -320,13 +325,20 @@ def analyse(log: TapLog, t_fault: float, t_restore: float, t_end: float) -> dict
     after = [r for r in out_rows if r.t > t_fault]
     zeros = [i for i, r in enumerate(after) if r.peak == 0.0]
     uncontrolled = zeros[-1] + 1 if zeros else 0
+    # what the driver itself sent after the fault: a zero frame is the driver not driving
+    # (a fault, the ramp, disabled); a zero output frame whose drive frame was not zero is
+    # the bridge's miss policy (the drive came late: held, then zero)
+    drives = {r.k: r.peak for r in rows if r.topic == 'actuator/drive' and r.t > t_fault}
+    drive_zero = sum(1 for p in drives.values() if p == 0.0)
+    late_zero = sum(1 for r in after if r.peak == 0.0 and drives.get(r.k) != 0.0)
     final = [att[r.k] for r in errs_after[-RECOVER_WINDOW:] if r.k in att]
     # the longest silence of bridge/output after the fault (a stalled device loop)
     times = [r.t for r in out_rows if r.t > t_fault - PERIOD_S]
     gap = max((b - a for a, b in itertools.pairwise(times)), default=0.0)
     return {'k_fault': k_fault, 'nonfinite_frames': nonfinite, 'time_to_safe_s': time_to_safe,
             'peak_after_safe': peak_after_safe, 'outage_output_frames': len(outage),
-            'uncontrolled_frames': uncontrolled, 'recovered_s': recovered,
+            'uncontrolled_frames': uncontrolled, 'drive_zero_frames': drive_zero,
+            'late_zero_frames': late_zero, 'recovered_s': recovered,
             'final_attenuation_db': min(final) if final else None,
             'tap_gaps': tap_gaps(rows, 'plant/error'),
             'max_output_during_outage': max((r.peak or 0.0 for r in outage), default=0.0),

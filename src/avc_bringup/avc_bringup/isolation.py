@@ -1,7 +1,8 @@
 """Isolation of graph runs on a shared machine (tests, fault benchmarks): a ROS domain id of
 their own, and the Fast DDS shared-memory files a killed participant leaves behind.
 
-Used by test/conftest.py and avc_bringup.faults (bench/robustness.py --multi-process).
+Used by test/conftest.py, the launcher and the recorder (after a SIGKILL at their stop) and
+avc_bringup.faults (bench/robustness.py --multi-process).
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ import contextlib
 import fcntl
 import itertools
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -92,11 +94,57 @@ def stale_shm(before: set[str]) -> set[str]:
     return {n for n in new if base(n) not in used_bases}
 
 
+#: Fast DDS 2.14 (the Jazzy wheels): a port file is a boost.interprocess segment whose PortNode
+#: starts at this offset: the reference count (uint32) at +8, the port id (uint32) at +20.
+#: Read from the files of live ports here (references 1-3, the port id of the file's name).
+_PORT_NODE = 256
+
+
+def port_references(path: Path) -> int | None:
+    """The reference count of a Fast DDS shared-memory port file (``fastrtps_port<id>``):
+    how many Port objects of live or dead processes hold it. None if the file does not have the
+    expected layout (its port id is not the one of its name) or cannot be read."""
+    try:
+        port_id = int(path.name.removeprefix('fastrtps_port'))
+        with open(path, 'rb') as f:
+            f.seek(_PORT_NODE)
+            head = f.read(24)
+    except (OSError, ValueError):
+        return None
+    if len(head) < 24 or int.from_bytes(head[20:24], 'little') != port_id:
+        return None
+    return int.from_bytes(head[8:12], 'little')
+
+
+def orphan_ports(names: set[str]) -> set[str]:
+    """Of ``names``, the port files that nobody holds (reference count 0).
+
+    Fast DDS leaves one now and then when participants end cleanly at the same time: the last
+    Port to close takes the port's named mutex before it removes the file, and when another
+    process removed that mutex just before (closing the same port), the removal is skipped
+    (seen here: ``fastrtps_port<id>`` with count 0 and no ``_el`` lock or ``sem.*_mutex``, left
+    by a run whose four nodes all exited 0). Not a crash: a killed process never releases its
+    references, so its ports keep a count > 0. Fast DDS opens such a file again when the port id
+    is next used; ``fastdds shm clean`` does not remove it."""
+    return {n for n in names if n.startswith('fastrtps_port') and '_' not in n[13:]
+            and port_references(SHM / n) == 0}
+
+
+def remove_shm(names: set[str]) -> list[str]:
+    """Remove the given /dev/shm files; return the names removed."""
+    gone = []
+    for name in sorted(names):
+        with contextlib.suppress(OSError):
+            (SHM / name).unlink()
+            gone.append(name)
+    return gone
+
+
 def fastdds_shm_clean() -> None:
-    """Run ``fastdds shm clean`` from the venv (removes unused segments and ports)."""
-    tool = Path(sys.prefix) / 'bin' / 'fastdds'
-    if tool.exists():
-        subprocess.run([str(tool), 'shm', 'clean'], capture_output=True, timeout=30, check=False)
+    """Run ``fastdds shm clean`` (on PATH, else the venv's; removes unused segments)."""
+    tool = shutil.which('fastdds') or str(Path(sys.prefix) / 'bin' / 'fastdds')
+    if Path(tool).exists():
+        subprocess.run([tool, 'shm', 'clean'], capture_output=True, timeout=30, check=False)
 
 
 def kill_tree(pids: list[int]) -> None:
@@ -111,10 +159,4 @@ def clean_after_kill(before: set[str]) -> list[str]:
     shared-memory port files (``fastrtps_port*``, which the tool leaves) created since
     ``before`` that no live process uses; return the names removed."""
     fastdds_shm_clean()
-    gone = []
-    for name in sorted(stale_shm(before)):
-        if 'fastrtps_port' in name:
-            with contextlib.suppress(OSError):
-                (SHM / name).unlink()
-                gone.append(name)
-    return gone
+    return remove_shm({n for n in stale_shm(before) if 'fastrtps_port' in n})

@@ -40,7 +40,6 @@ import argparse
 import contextlib
 import dataclasses
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -52,6 +51,7 @@ from typing import Any, Self
 import yaml
 
 from avc_bringup import running
+from avc_bringup.isolation import clean_after_kill, shm_files
 from avc_common.run_tail import SUMMARY_ENV
 
 PACKAGE = 'avc_bringup'
@@ -560,13 +560,6 @@ def node_command(spec: NodeSpec, graph_namespace: str = '') -> list[str]:
 
 
 # -- processes ---------------------------------------------------------------------------------
-def _fastdds_shm_clean() -> None:
-    tool = shutil.which('fastdds') or str(Path(sys.prefix) / 'bin' / 'fastdds')
-    if Path(tool).exists():
-        subprocess.run([tool, 'shm', 'clean'], stdout=subprocess.DEVNULL,
-                       stderr=subprocess.DEVNULL, timeout=20, check=False)
-
-
 @dataclasses.dataclass
 class NodeProcess:
     """A started node process."""
@@ -602,6 +595,9 @@ class GraphHandle:
         self.result: int | None = None
         self.reason = ''
         self.killed: list[str] = []
+        # the Fast DDS shared-memory files before the nodes started: what a SIGKILLed node
+        # leaves behind is cleaned up after it (isolation.clean_after_kill)
+        self._shm_before = shm_files()
 
     def poll(self) -> int | None:
         """Check the processes once; return the run's status once it ended, else None.
@@ -670,7 +666,7 @@ class GraphHandle:
             if not alive:
                 break
         if self.killed:
-            _fastdds_shm_clean()
+            clean_after_kill(self._shm_before)
 
     def restart(self, name: str) -> NodeProcess:
         """Start node ``name`` again with its command, prefix and environment (fault injection:

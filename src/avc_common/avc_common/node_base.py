@@ -35,9 +35,11 @@ under cProfile and writes ``DIR/<node name>.prof`` when it ends (a development a
 
 from __future__ import annotations
 
+import faulthandler
 import inspect
 import math
 import os
+import signal
 import sys
 import time
 from collections import Counter
@@ -583,6 +585,9 @@ def run_node(node_cls: type[Node], args: list[str] | None = None) -> int:
     from rclpy.experimental import EventsExecutor
 
     prog = node_cls.__name__
+    # `kill -USR1 <pid>` writes every thread's Python stack to stderr (the node's log): where a
+    # hung node waits, even inside a C call that holds the GIL (the fault tests use it)
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     try:
         rclpy.init(args=args)
     except Exception as err:
