@@ -108,8 +108,13 @@ def test_drive_plant_replays_recorded_reference_and_disturbance(capsys) -> None:
     res = player.drive_plant(bag)
     # the recorded reference and disturbance with the FIR plant's S reproduce the recorded run
     np.testing.assert_array_equal(res.e[:, 0], bag.signal('plant/error')[:, 0])
-    assert player.main([str(EXAMPLE), '--drive-plant', '--method', 'eriksson']) == 0
-    assert 'method eriksson' in capsys.readouterr().out
+    assert player.main([str(EXAMPLE), '--drive-plant']) == 0
+    assert 'verdict: controlled' in capsys.readouterr().out
+    # the Eriksson baseline diverges on this bag's configuration (||W|| ~ 7e7): the command
+    # says so and exits 4, as launch and simulate do (it printed DIVERGED and exited 0)
+    assert player.main([str(EXAMPLE), '--drive-plant', '--method', 'eriksson']) == 4
+    out = capsys.readouterr().out
+    assert 'method eriksson' in out and 'verdict: the loop diverged' in out
 
 
 def test_report_writes_plots_and_markdown(tmp_path: Path) -> None:

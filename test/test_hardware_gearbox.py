@@ -39,9 +39,10 @@ CAP_DB = 30.0
 NODES = ['plant', 'controller', 'identifier', 'driver']
 
 
-def launch(tmp_path: Path, domain: str, tag: str, *extra: str) -> tuple[int, str, Path]:
+def launch(tmp_path: Path, domain: str, tag: str, graph: str, duration: str,
+           *extra: str) -> tuple[int, str, Path]:
     logs = tmp_path / tag
-    cmd = [sys.executable, '-m', 'avc_bringup.cli', 'launch', 'gearbox', '--duration', DURATION,
+    cmd = [sys.executable, '-m', 'avc_bringup.cli', 'launch', graph, '--duration', duration,
            '--domain-id', domain, '--log-dir', str(logs), *extra]
     p = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                        timeout=110, start_new_session=True)
@@ -49,33 +50,41 @@ def launch(tmp_path: Path, domain: str, tag: str, *extra: str) -> tuple[int, str
 
 
 FRAMES = 234  # 7.02 s of 300 samples
-#: More missed drive frames than this (the host late for the 30 ms frame) and the bridge's run
-#: is no measurement of the loop: the drive was held or zero in a tenth of it.
-MISSED_MAX = FRAMES // 10
+FIR_FRAMES = 300  # 3 s of 100 samples
 
 
-def _no_measurement(rc: int, summary: run_summary.RunSummary) -> str | None:
+def _no_measurement(rc: int, summary: run_summary.RunSummary, frames: int) -> str | None:
+    """Why a bridge run is no measurement of the loop, or None. More missed drive frames than a
+    tenth of the run (the host late for its frames) and the drive was held or zero in a tenth
+    of it; a host stall past the driver's watchdog (0.2 s) zeroes it from then on."""
     driver = summary.nodes.get('driver', {}).get('values', {})
     if rc == run_summary.EXIT_ERRORS and str(driver.get('drive/state', '')).startswith('fault'):
         return f'the host stalled past the driver watchdog ({driver.get("drive/state")})'
     missed = summary.nodes.get('plant', {}).get('values', {}).get('missed_frames', 0)
-    if missed > MISSED_MAX:
-        return f'{missed} of {FRAMES} drive frames missed (the host was late)'
+    if missed > frames // 10:
+        return f'{missed} of {frames} drive frames missed (the host was late)'
     return None
 
 
-def measured(tmp_path: Path, domain: str, tag: str, *extra: str) -> run_summary.RunSummary:
+def measured(tmp_path: Path, domain: str, tag: str, graph: str, duration: str, frames: int,
+             *extra: str) -> tuple[str, run_summary.RunSummary]:
+    """Launch; once more if the run was no measurement of the loop; skip if twice."""
     for attempt in ('', '-again'):
-        rc, out, logs = launch(tmp_path, domain, tag + attempt, *extra)
+        rc, out, logs = launch(tmp_path, domain, tag + attempt, graph, duration, *extra)
         summary = run_summary.read_summary(logs / 'summary', NODES, ['controller'])
-        why = _no_measurement(rc, summary)
+        why = _no_measurement(rc, summary, frames)
         if why is None:
             break
         print(f'\n{tag}{attempt}: no measurement of the loop: {why}')
     else:
         pytest.skip(f'{tag}: twice no measurement of the loop ({why}): a machine too busy for '
-                    'a free-running rig of 30 ms frames')
+                    'a free-running rig of its frames')
     assert rc == 0, out
+    return out, summary
+
+
+def gearbox(tmp_path: Path, domain: str, tag: str, *extra: str) -> run_summary.RunSummary:
+    out, summary = measured(tmp_path, domain, tag, 'gearbox', DURATION, FRAMES, *extra)
     assert 'overall attenuation (last 0.5 s, sensors s3/s4)' in out, out
     assert '--duration 6 s rounded up to 6.02 s' in out, out
     return summary
@@ -84,8 +93,8 @@ def measured(tmp_path: Path, domain: str, tag: str, *extra: str) -> run_summary.
 @pytest.mark.timeout(300)
 def test_the_gearbox_on_the_bridge_is_controlled_as_in_lock_step(ros_env, tmp_path) -> None:
     domain = ros_env['ROS_DOMAIN_ID']
-    lock = measured(tmp_path, domain, 'lockstep')
-    rig = measured(tmp_path, domain, 'bridge', '--plant', 'hardware', '--backend', 'loopback')
+    lock = gearbox(tmp_path, domain, 'lockstep')
+    rig = gearbox(tmp_path, domain, 'bridge', '--plant', 'hardware', '--backend', 'loopback')
     print(f'\noverall s3/s4: lock-step {lock.overall_db}, bridge {rig.overall_db} dB')
     assert lock.overall_db is not None and rig.overall_db is not None
     for a, b in zip(lock.overall_db, rig.overall_db, strict=True):
@@ -103,24 +112,14 @@ def test_the_gearbox_on_the_bridge_is_controlled_as_in_lock_step(ros_env, tmp_pa
     assert not rig.diverged and rig.counter('watchdog_resets') == 0
 
 
-@pytest.mark.timeout(150)
+@pytest.mark.timeout(240)
 def test_the_fir_benchmark_on_the_bridge_reaches_its_floor(ros_env, tmp_path) -> None:
     """README: ``./avc launch fir-benchmark --duration 3 --plant hardware --backend loopback``:
     the benchmark's own configuration (mu_w = 0.01, L_s = 32), adapted to the 2-frame delay by
     the launcher (mu_w x 0.31, s_hat_delay = 200), controls as in lock-step (about 243 dB over
     the last 0.5 s of this noise-free plant; 100 dB asked here: convergence, not the last bits
-    of double precision). One launch of 3 s (about 15 s with start-up; 100 s allowed)."""
-    logs = tmp_path / 'fir'
-    cmd = [sys.executable, '-m', 'avc_bringup.cli', 'launch', 'fir-benchmark', '--duration', '3',
-           '--plant', 'hardware', '--backend', 'loopback', '--domain-id',
-           ros_env['ROS_DOMAIN_ID'], '--log-dir', str(logs)]
-    p = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                       timeout=100, start_new_session=True)
-    summary = run_summary.read_summary(logs / 'summary', NODES, ['controller'])
-    driver = summary.nodes.get('driver', {}).get('values', {})
-    if p.returncode == run_summary.EXIT_ERRORS and \
-            str(driver.get('drive/state', '')).startswith('fault'):
-        pytest.skip('the host stalled past the driver watchdog (0.2 s): no measurement of the '
-                    f'loop ({driver.get("drive/state")})')
-    assert p.returncode == 0, p.stdout
-    assert summary.overall_db is not None and min(summary.overall_db) >= 100.0, p.stdout
+    of double precision). One launch of 3 s (about 15 s with start-up; 110 s allowed), again
+    if it was no measurement of the loop (as above; seen once: 32 of 300 frames missed, 27.9 dB)."""
+    out, summary = measured(tmp_path, ros_env['ROS_DOMAIN_ID'], 'fir', 'fir-benchmark', '3',
+                            FIR_FRAMES, '--plant', 'hardware', '--backend', 'loopback')
+    assert summary.overall_db is not None and min(summary.overall_db) >= 100.0, out

@@ -15,8 +15,9 @@ order table of each segment, the run's parameters and timing, the bag path, whet
 equals the in-process pipeline, and the acceptance of issue 14 (overall >= 15 dB, every fully
 controlled order >= 20 dB, converged within 2 s) and of issue 4 (f_m / 2 f_m / 3 f_m >= 20 /
 30 / 20 dB). ``--json PATH`` writes the figures. Exit status: 0, or 1 if the graph failed or
-differs from the pipeline, 3 if it ran but missed an acceptance (the FIR benchmark: diverged),
-5 if the FIR benchmark was not controlled (< 1 dB, avc_bringup.run_summary's rule).
+differs from the pipeline; else the rule of every command (avc_bringup.run_summary.outcome):
+4 the loop diverged, 5 it did not control (< 1 dB at every sensor); and 6 if it controlled
+below the acceptance figures it prints (the gearbox).
 
 ``--plant fir-benchmark`` runs the paper's FIR benchmark (Eq. 18) instead (the earlier demo).
 """
@@ -36,7 +37,7 @@ import numpy as np
 from avc_bringup import metrics
 from avc_bringup.graph_params import whole_frames
 from avc_bringup.pipeline import METHODS, PLANTS, RunConfig, run
-from avc_bringup.run_summary import EXIT_NO_CONTROL, NO_CONTROL_DB
+from avc_bringup.run_summary import EXIT_NOT_MET, outcome
 from avc_bringup.simulate import fmt_db, format_table
 
 #: Issue 4's minimum attenuation [dB] at f_m, 2 f_m, 3 f_m.
@@ -204,11 +205,11 @@ def main(argv: list[str] | None = None) -> int:
     rows.append(('demo wall time', f'{time.perf_counter() - t_start:.1f} s'))
     if not gearbox:
         print(format_table(rows))
-        if status == 0 and diverged:
-            return 3
-        if status == 0 and metrics.attenuation_db(e, d) < NO_CONTROL_DB:
-            print(f'{label}: did not control (attenuation < {NO_CONTROL_DB:g} dB)')
-            return EXIT_NO_CONTROL
+        if status:
+            return status
+        status, reason = outcome(diverged, None if diverged else [metrics.attenuation_db(e, d)])
+        if status:
+            print(f'{label}: {reason} (exit {status})')
         return status
     from avc_bringup import gearbox_report as gr
     report = gr.gearbox_report(cfg, result)
@@ -230,8 +231,13 @@ def main(argv: list[str] | None = None) -> int:
           f'{gr.CONVERGE_WITHIN_S:g} s, drive below {gr.U_MAX:g} N): '
           f'{"met" if ok else "NOT met"}' + ('' if ok else ': ' + '; '.join(fails)))
     print(f'issue 4 (f_m / 2 f_m / 3 f_m >= 20 / 30 / 20 dB): {"met" if ok3 else "NOT met"}')
-    if (not ok or not ok3) and status == 0:
-        status = 3
+    if status:
+        return status
+    status, reason = outcome(diverged, gr.final_overall_db(report))
+    if not status and not (ok and ok3):
+        status, reason = EXIT_NOT_MET, 'controlled, below the acceptance figures above'
+    if status:
+        print(f'{label}: {reason} (exit {status})')
     return status
 
 

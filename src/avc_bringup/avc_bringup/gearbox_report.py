@@ -165,6 +165,13 @@ def _label(seg: dict[str, Any]) -> str:
     return f"{seg['rpm']:g} rpm"
 
 
+def final_overall_db(report: dict[str, Any]) -> list[float] | None:
+    """The overall attenuation per error sensor of the report's last segment [dB, positive =
+    reduced] (None: diverged or not computed): what a run's exit status judges."""
+    segs = [seg for seg in report.get('segments', ()) if 'overall_attenuation_db' in seg]
+    return segs[-1]['overall_attenuation_db'] if segs else None
+
+
 def acceptance(report: dict[str, Any]) -> tuple[bool, list[str]]:
     """Whether the run meets the issue's acceptance, and one line per failed item."""
     fails: list[str] = []

@@ -39,6 +39,7 @@ import numpy as np
 
 from avc_bringup.bag_cli import BagData, open_bag
 from avc_bringup.recorder import BagError
+from avc_bringup.run_summary import outcome
 
 EXIT_MISMATCH = 1
 EXIT_USAGE = 2
@@ -283,13 +284,8 @@ def result_table(result: Any, title: str) -> str:
         text = f'{value:.4g}' if isinstance(value, float) else str(value)
         rows.append(f'  {key:<16} {text}')
     att = s.get('attenuation_db')
-    if s.get('diverged'):
-        rows.append('verdict: DIVERGED (a non-finite or > 1000 x |d| error, or the loop ran away '
-                    'against the drive limit)')
-    elif isinstance(att, float) and att < 1.0:
-        rows.append(f'verdict: did not control ({att:.1f} dB over the last 20 %)')
-    else:
-        rows.append('verdict: controlled')
+    status, reason = outcome(bool(s.get('diverged')), None if att is None else [att])
+    rows.append(f'verdict: {reason}' + (f' (exit {status})' if status else ''))
     return '\n'.join(rows)
 
 
@@ -524,7 +520,8 @@ def main(argv: list[str] | None = None) -> int:
             result = drive_plant(bag, args.method, args.sets)
             print(result_table(result, f'bag-driven plant ({bag.path}): method '
                                f'{result.config.method}, {len(result.e)} samples of control'))
-            return 0
+            att = result.summary()['attenuation_db']
+            return outcome(result.diverged, None if att is None else [att])[0]
         stats = play(bag, args.topics, parse_remaps(args.remap), args.rate, args.lockstep,
                      args.ack_topic, args.step_topic, args.wait_subscribers, args.record,
                      args.record_topics, args.timeout)

@@ -24,12 +24,16 @@ Exit status (:func:`exit_status`), the first that applies:
 * :data:`EXIT_NO_CONTROL` (5): a graph with a controller whose overall attenuation is below
   :data:`NO_CONTROL_DB` at every sensor: it ran, and did not control;
 * 0 otherwise.
+
+The last two are :func:`outcome`, which the in-process commands (simulate, demo, replay
+--drive-plant) use too: the same codes and words everywhere.
 """
 
 from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -42,6 +46,8 @@ from avc_common.runaway import runaway
 EXIT_ERRORS = 3
 EXIT_DIVERGED = 4
 EXIT_NO_CONTROL = 5
+#: The demo: it controlled, below the acceptance figures it prints.
+EXIT_NOT_MET = 6
 #: Below this overall attenuation [dB] at every sensor, a controlled run "did not control".
 NO_CONTROL_DB = 1.0
 
@@ -160,13 +166,29 @@ def exit_status(summary: RunSummary, node_status: int) -> tuple[int, str]:
         return EXIT_DIVERGED, ('the loop diverged against the drive limit (in the last '
                                f'{summary.window_s:.1f} s the error above the uncontrolled one, '
                                'the drive at its limit, ||W|| still growing)')
-    if summary.diverged:
-        return EXIT_DIVERGED, 'the loop diverged (a non-finite error or |e| > 1000 max |d|)'
-    if summary.controlled is False:
-        att = ' / '.join(f'{v:.1f}' for v in summary.overall_db or ())
-        return EXIT_NO_CONTROL, f'did not control: overall attenuation {att} dB (< ' \
-                                f'{NO_CONTROL_DB:g} dB at every sensor)'
-    return 0, 'run complete'
+    return outcome(summary.diverged, summary.overall_db if summary.has_controller else None,
+                   'run complete')
+
+
+def outcome(diverged: bool, attenuation_db: Sequence[float] | None,
+            done: str = 'controlled') -> tuple[int, str]:
+    """(exit status, reason) of a controlled run that ended normally: the one rule of every
+    command (launch, simulate, demo, replay --drive-plant).
+
+    :param diverged: the run diverged (metrics.diverged or metrics.ran_away).
+    :param attenuation_db: the overall attenuation per error sensor [dB, positive = reduced],
+        None if not known (no d, no controller): then it is not judged.
+    :param done: the reason when neither applies.
+    """
+    if diverged:
+        return EXIT_DIVERGED, ('the loop diverged (a non-finite error, |e| > 1000 max |d|, or '
+                               'running away against the drive limit)')
+    if attenuation_db is not None and len(attenuation_db) and \
+            all(v < NO_CONTROL_DB for v in attenuation_db):
+        att = ' / '.join(f'{v:.1f}'.replace('-0.0', '0.0') for v in attenuation_db)
+        return EXIT_NO_CONTROL, (f'did not control: overall attenuation {att} dB (< '
+                                 f'{NO_CONTROL_DB:g} dB at every sensor)')
+    return 0, done
 
 
 def format_summary(summary: RunSummary) -> list[str]:
@@ -207,5 +229,5 @@ def _sensors(summary: RunSummary) -> list[str]:
     return ['s3', 's4'] if summary.f_m_hz is not None and k == 2 else [f'e{c}' for c in range(k)]
 
 
-__all__ = ['EXIT_DIVERGED', 'EXIT_ERRORS', 'EXIT_NO_CONTROL', 'NO_CONTROL_DB', 'RunSummary',
-           'exit_status', 'format_summary', 'read_summary']
+__all__ = ['EXIT_DIVERGED', 'EXIT_ERRORS', 'EXIT_NOT_MET', 'EXIT_NO_CONTROL', 'NO_CONTROL_DB',
+           'RunSummary', 'exit_status', 'format_summary', 'outcome', 'read_summary']

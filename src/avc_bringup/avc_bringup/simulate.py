@@ -24,8 +24,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NoReturn
 
+from avc_bringup.gearbox_report import final_overall_db
 from avc_bringup.metrics import DIVERGENCE_FACTOR
 from avc_bringup.pipeline import METHODS, PATH_CHANGES, PLANTS, RunConfig, RunResult, run
+from avc_bringup.run_summary import EXIT_DIVERGED, outcome
 
 PROG = 'avc simulate'
 #: The most simulated time of one run (control + pre-identification) [s].
@@ -554,7 +556,16 @@ def gearbox_output(cfg: RunConfig, result: RunResult, json_path: Path | None) ->
     print(format_table(gearbox_rows(cfg, result, report)))
     if json_path:
         print(f'wrote {json_path}', file=sys.stderr)
-    return 3 if result.diverged else 0
+    return _verdict(result.diverged, final_overall_db(report))
+
+
+def _verdict(diverged: bool, attenuation_db: list[float] | None) -> int:
+    """Print the verdict line unless the run controlled; return its exit status
+    (run_summary.outcome: 4 diverged, 5 did not control, 0)."""
+    status, reason = outcome(diverged, attenuation_db)
+    if status:
+        print(f'result: {reason} (exit {status})')
+    return status
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -576,11 +587,12 @@ def main(argv: list[str] | None = None) -> int:
             args.json.write_text(json.dumps(fir_summary(result), indent=2,
                                             default=_json_default) + '\n')
             print(f'wrote {args.json}', file=sys.stderr)
-        return 0
+        return _verdict(result.diverged, None if result.diverged else
+                        [result.summary()['attenuation_db']])
     except BrokenPipeError:  # stdout closed early (`| head`): not an error of the run
         import os
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 3 if result.diverged and cfg.plant == 'gearbox' else 0
+        return EXIT_DIVERGED if result.diverged else 0
 
 
 def _json_default(obj: Any) -> Any:

@@ -52,7 +52,8 @@ def test_the_fir_demo_says_when_it_did_not_control(capsys):
     assert 'did not control' not in capsys.readouterr().out
     assert demo.main(['--plant', 'fir-benchmark', '--in-process',
                       '--probe-variance', '0.01']) == 5
-    assert 'in-process: did not control (attenuation < 1 dB)' in capsys.readouterr().out
+    assert 'in-process: did not control: overall attenuation 0.0 dB (< 1 dB at every sensor) ' \
+        '(exit 5)' in capsys.readouterr().out
 
 
 @pytest.mark.parametrize(('argv', 'words'), [

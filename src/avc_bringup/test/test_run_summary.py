@@ -152,3 +152,14 @@ def test_a_loop_running_away_against_the_drive_limit_is_diverged(
         assert got == rs.EXIT_DIVERGED and 'against the drive limit' in reason, reason
     else:
         assert got != rs.EXIT_DIVERGED
+
+
+@pytest.mark.parametrize(('diverged', 'att', 'status', 'words'), [
+    (True, [30.0], rs.EXIT_DIVERGED, 'diverged'),
+    (False, [0.5, -3.0], rs.EXIT_NO_CONTROL, 'did not control: overall attenuation 0.5 / -3.0'),
+    (False, [0.5, 1.0], 0, 'controlled'),
+    (False, None, 0, 'controlled'),  # d not known: not judged
+])
+def test_one_outcome_rule_for_every_command(diverged, att, status, words) -> None:
+    got, reason = rs.outcome(diverged, att)
+    assert got == status and words in reason, (got, reason)

@@ -55,7 +55,7 @@ def test_a_diverged_gearbox_run_says_so_and_exits_3(monkeypatch, capsys):
     monkeypatch.setattr(simulate, 'run', diverging)
     rc = simulate.main(['--plant', 'gearbox', '--duration', '0.3', '--preid', '0.2',
                         '--no-progress'])
-    assert rc == 3
+    assert rc == 4  # run_summary.EXIT_DIVERGED, as launch
     out = capsys.readouterr().out
     assert out.startswith('DIVERGED')
     assert 'diverged            True' in out
