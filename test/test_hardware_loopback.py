@@ -3,8 +3,8 @@
 * Acceptance of issue 6: controller + identifier + driver + the bridge (loopback: the FIR
   benchmark behind the DAQ interface, real time, I/O delay d = 2 frames) free-running at
   N = 100: >= 40 dB with online identification, L_s = 256 >= d N + 5.
-* E-stop: zeros from the next frame on, latched until reset; a dead (frozen) controller: every
-  drive frame is zero within the watchdog timeout plus the ramp.
+* E-stop: zeros from the next frame on, latched until reset; a dead (frozen) controller: the
+  device gets zeros within the watchdog timeout plus the ramp.
 * A NaN in a control frame never reaches actuator/drive; out-of-range limits are refused at
   configure with a clear message.
 """
@@ -150,10 +150,12 @@ def test_estop_latches_and_the_watchdog_zeroes_a_dead_controller(ros, ros_env,
     from std_srvs.srv import Trigger
     node = ros.node('safety')
     drive = Frames(node, 'actuator/drive')
+    output = Frames(node, 'bridge/output')
     estop = node.create_client(Trigger, '/driver/emergency_stop')
     reset = node.create_client(Trigger, '/driver/reset')
     handle = start_rig(tmp_path, ros_env, 1.0, ['driver.drive_subscribers=2',
-                                                 'plant.duration_s=0'])  # until stopped
+                                                 'plant.duration_s=0',  # until stopped
+                                                 'plant.publish_output=true'])
     ramp = 0.05  # driver.yaml ramp_time_s
 
     def call(client, what: str) -> str:
@@ -182,32 +184,50 @@ def test_estop_latches_and_the_watchdog_zeroes_a_dead_controller(ros, ros_env,
         ros.spin_until(lambda: drive.last() >= k_reset + 20 * N, 10, 'frames after the reset')
         # the controller dies (frozen with SIGSTOP: to DDS it is still there, so only the
         # watchdog can tell; a SIGKILL would leave Fast DDS port files that `fastdds shm clean`
-        # does not remove): within the watchdog timeout plus the ramp every frame is zero
+        # does not remove): within the watchdog timeout plus the ramp the device gets zeros.
+        # Measured at the device (bridge/output, what the bridge wrote for each drive frame):
+        # either the driver's watchdog zeroes the drive, or, when the bridge's publish of
+        # plant/reference waits for the frozen reader (Fast DDS's shared memory; the device
+        # loop goes on, avc_common.outbox) and no reference reaches the driver, the bridge's
+        # miss policy holds the last drive max_held_frames (5) frames, then writes zeros.
         controller = handle.processes['controller'].popen
         controller.send_signal(signal.SIGSTOP)
         t_kill, k_kill = time.monotonic(), drive.last()
         time.sleep(0.01)
         ros.spin_until(lambda: time.monotonic() - t_kill > 1.0, 5, 'one second after the kill')
-        last = drive.last()
-        zeros = [k for k in drive.data if k > k_reset
-                 and all(np.all(drive.data[j] == 0) for j in drive.data if j >= k)]
-        if not (last > k_reset + 20 * N and drive.t[last] > t_kill + 0.8 and zeros):
-            raise AssertionError(f'the drive frames stopped at frame {last // N} or did not '
-                                 f'end at zero ({len(drive.data)} frames seen); '
-                                 + dump_stacks(handle, ['plant', 'driver', 'identifier']))
-        zero_from = min(zeros)
+        # the frames of the first 0.8 s after the kill (the bridge is paced by the wall clock)
+        k_end = k_kill + round(0.8 * FS / N) * N
+        controller.send_signal(signal.SIGCONT)  # the outbox's queued publishes go out
+        ros.spin_until(lambda: output.last() >= k_end, 10, 'the output frames of the outage')
+        window = [k for k in sorted(output.data) if k_kill < k <= k_end]
+        zeros = [k for k in window if all(np.all(output.data[j] == 0) for j in window if j >= k)]
+        if len(window) < (k_end - k_kill) // N - 2 or not zeros:
+            raise AssertionError(f'{len(window)} output frames after the kill, zero from '
+                                 f'{zeros[:1]}; ' + dump_stacks(handle, ['plant', 'driver']))
+        zero_from = zeros[0]
         # in the graph's time (the bridge's frames are paced by the clock: frame k at k N / fs),
         # not in this process's, whose callbacks may run late on a loaded machine
         t_zero = (zero_from - k_kill) / FS
+        # the driver's watchdog: its first zero drive frame after the kill (none: no reference
+        # reached it, the bridge's publisher waiting for the frozen reader)
+        wd = min((k for k in drive.data if k > k_kill and np.all(drive.data[k] == 0)),
+                 default=None)
         print(f'\nE-stop after frame {k_stop // N}: zero from the next frame; controller dead '
-              f'after frame {k_kill // N}: every drive frame zero from frame {zero_from // N}, '
-              f'{t_zero * 1e3:.0f} ms later (watchdog {HARDWARE_WATCHDOG_S * 1e3:.0f} ms + ramp '
-              f'{ramp * 1e3:.0f} ms); seen here {(drive.t[zero_from] - t_kill) * 1e3:.0f} ms '
-              'after the kill')
+              f'after frame {k_kill // N}: the device got zeros from frame {zero_from // N}, '
+              f'{t_zero * 1e3:.0f} ms later (bound: watchdog {HARDWARE_WATCHDOG_S * 1e3:.0f} ms '
+              f'+ ramp {ramp * 1e3:.0f} ms + 3 frames; the bridge holds a missing drive 5 frames, '
+              'then zeros); the driver\'s watchdog zeroed the drive from ' +
+              (f'frame {wd // N}' if wd is not None else 'no frame (no reference reached it)'))
         assert t_zero <= HARDWARE_WATCHDOG_S + ramp + 3 * N / FS, t_zero
     finally:
         handle.processes['controller'].popen.send_signal(signal.SIGCONT)
+        t_stop = time.monotonic()
         handle.stop()
+        print(f'stopped in {time.monotonic() - t_stop:.2f} s: {handle.returncodes()}, '
+              f'killed {handle.killed}')
+    # every node stops on SIGINT after the freeze (a SIGKILL leaves Fast DDS references in the
+    # test process's ports, which the harness then reports as left behind)
+    assert not handle.killed, (handle.killed, handle.returncodes())
 
 
 def driver_cmd(*params: str, params_file: Path | None = None) -> list[str]:

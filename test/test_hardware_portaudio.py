@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -154,10 +155,19 @@ def test_bridge_node_runs_on_the_portaudio_backend(jack, ros, procs, monkeypatch
     assert 2 <= d <= 10
     from actuator_driver.drive import GmaModel
     volts = float(np.float32(3.025 / GmaModel().current_gain))  # float32 through JACK
-    # exact (float32) in every frame after the step, except that on a loaded machine a frame
-    # may fall silent (an xrun of the dummy driver, or a late drive frame the bridge answers
-    # with zero): at most two, and silent, never a wrong value
+    # exact (float32) in every frame after the step, except frames that fell silent for a
+    # reason the backend counted: a block the stream's callback had no output for is written
+    # as zeros (an underrun: one frame each, the period being N), and an xrun of the JACK
+    # server (reported once per late cycle; margin: two frames each). A late drive frame is
+    # held by the bridge (miss_policy hold, the same step value), not silent. Never a wrong
+    # value, never a silent frame that nothing counted.
+    summary = re.search(r'underruns (\d+), xruns (\d+)', procs.log('bridge'))
+    assert summary, procs.log('bridge')[-2000:]
+    underruns, xruns = int(summary.group(1)), int(summary.group(2))
     after = e[first + 1:]
     wrong = after[after != volts]
-    assert len(wrong) <= 2 and np.all(wrong == 0.0), (wrong, after)
+    assert np.all(wrong == 0.0), (wrong, after)
+    assert len(wrong) <= underruns + 2 * xruns, (
+        f'{len(wrong)} silent frames, the backend counted {underruns} underruns and {xruns} '
+        f'xruns', after)
     assert np.all(e[:first] == 0.0)

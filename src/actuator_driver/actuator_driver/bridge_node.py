@@ -18,16 +18,17 @@ and without a frame nothing downstream ever moves; a consumer that did get it dr
 (``AvcNode.make_join``), in case that was what got lost. The failure names the matched peers
 and the last drive frame seen.
 
-An I/O thread runs the device loop (the device's clock paces it; the loopback's is the wall
-clock): read input frame m (blocks until it is complete), publish reference[m] and error[m],
-take drive[m-1] (it had one frame period to arrive) and write it as the next output frame. A
-drive frame that is late is a miss: the last drive is held for at most ``max_held_frames``
-frames (``miss_policy: hold``), then the outputs are zero. Volts <-> SI units through the
-channel map and calibration (:mod:`actuator_driver.bridge`); the backend is chosen by
-``backend`` with its own ``backend_options`` (:mod:`actuator_driver.backends`). The drive
-computed from frame k reaches the actuators during frame k + d (d >= 2: the backend's output
-buffer); the controller's online S-hat identification absorbs that delay if L_s >= d N + the
-length of the path itself (docs/HARDWARE.md).
+An I/O thread runs the device loop (the device's clock paces it; the loopback's is the wall clock):
+read input frame m (blocks until it is complete), publish reference[m] and error[m], take drive[m-1]
+(it had one frame period to arrive) and write it as the next output frame. The loop never waits for
+DDS: its publishes go through an outbox made by a thread of its own (:mod:`avc_common.outbox`; a
+publish towards a frozen reader blocked the device loop, which then wrote no output at all). A drive
+frame that is late is a miss: the last drive is held for at most ``max_held_frames`` frames
+(``miss_policy: hold``), then the outputs are zero. Volts <-> SI units through the channel map and
+calibration (:mod:`actuator_driver.bridge`); the backend is chosen by ``backend`` with its own
+``backend_options`` (:mod:`actuator_driver.backends`). The drive computed from frame k reaches the
+actuators during frame k + d (d >= 2: the backend's output buffer); the controller's online S-hat
+identification absorbs that delay if L_s >= d N + the length of the path itself (docs/HARDWARE.md).
 
 The loopback backend takes its plant from the plant node's parameters (``plant``, ``seed``,
 ``tone_hz``, ..., ``plant_options``), so the swapped node gets the same ones.
@@ -53,10 +54,16 @@ from actuator_driver.drive import GmaConfig, GmaModel
 from avc_common.config import ConfigError, param
 from avc_common.frames import encode_frame, stamp
 from avc_common.node_base import AvcNode, PlantSidePeerCounts, plant_side_peers, run_node
+from avc_common.outbox import Outbox
 from avc_common.qos import CLOCK, LOCKSTEP, LOCKSTEP_PUB
 from avc_common.run_tail import SUMMARY_WINDOW_S, RunTail, plant_facts
 from avc_interfaces.msg import SignalFrame
 
+#: Seconds of the device loop's publishes the outbox holds (8 calls per frame at most) while
+#: its worker is stuck in a publish; then the oldest are dropped (counted).
+OUTBOX_HOLD_S = 5.0
+#: Wall time to wait for the outbox's queued publishes at the end of a run [s].
+OUTBOX_FLUSH_S = 2.0
 #: Node parameters passed to the loopback's FIR benchmark core (as the plant node's).
 FIR_OPTIONS = ('tone_hz', 'amplitude', 'ref_noise_std', 'meas_noise_std')
 
@@ -196,6 +203,9 @@ class BridgeNode(AvcNode):
         self._held = 0
         self._t_ref: dict[int, float] = {}
         self._sent: list[tuple[Any, SignalFrame]] = []  # the last frame's messages (re-sends)
+        # the device loop's publishes, made by a thread of their own (avc_common.outbox: a
+        # publish towards a frozen reader blocked the device loop); a few seconds of frames
+        self.outbox = Outbox(max(1000, 8 * round(OUTBOX_HOLD_S * self.fs / self.n)), 'publish')
         self._last_drive: int | None = None  # first_sample of the newest drive frame seen
         self.round_trips: list[float] = []
         self.frame = 0
@@ -243,6 +253,7 @@ class BridgeNode(AvcNode):
         if self._thread_result is None or self.exit_code is not None:
             return
         code, message = self._thread_result
+        self.outbox.flush(OUTBOX_FLUSH_S)  # the run's last frames out before the acks
         if code == 0:
             self._wait_acked()
         self.finish(code, message)
@@ -260,6 +271,7 @@ class BridgeNode(AvcNode):
             self._lock.notify_all()  # a handshake wait
         if self._thread is not None:
             self._thread.join(timeout=5.0)
+        self.outbox.close(OUTBOX_FLUSH_S)
         try:
             self.backend.close()
         except BackendError as err:
@@ -270,7 +282,7 @@ class BridgeNode(AvcNode):
     def _io_loop(self) -> None:
         try:
             self.backend.start()
-            self.monitor({'missed_frames': 0})
+            self.outbox.put(self.monitor, {'missed_frames': 0})
             while not self._stop.is_set():
                 frame = self.backend.read()
                 m = self.frame
@@ -283,8 +295,8 @@ class BridgeNode(AvcNode):
                 volts = self.io.drive_to_volts(self._drive_for(m - 1))
                 self.backend.write(volts)
                 if self.pub_out is not None and m >= 1:  # what the device got for drive[m-1]
-                    self.pub_out.publish(encode_frame(volts, (m - 1) * self.n, self.fs,
-                                                      self._names['v'], self.cfg.frame_id))
+                    self.outbox.put(self.pub_out.publish, encode_frame(
+                        volts, (m - 1) * self.n, self.fs, self._names['v'], self.cfg.frame_id))
                 if self.num_frames and self.frame >= self.num_frames:
                     self._thread_result = (0, self._summary())
                     break
@@ -317,7 +329,7 @@ class BridgeNode(AvcNode):
             if left <= resend:
                 break
             for pub, msg in self._sent:
-                pub.publish(msg)
+                self.outbox.put(pub.publish, msg)
             sends += 1
             self.counters['handshake_resends'] += 1
         if self.trace is not None:
@@ -335,7 +347,7 @@ class BridgeNode(AvcNode):
         x, e = self.io.inputs_to_signals(frame.inputs)
         k0, fid = self.frame * self.n, self.cfg.frame_id
         ref = encode_frame(x, k0, self.fs, self._names['x'], fid)
-        self.pub_ref.publish(ref)
+        self.outbox.put(self.pub_ref.publish, ref)
         self._t_ref[k0] = time.perf_counter()
         if len(self._t_ref) > 1000:
             self._t_ref.pop(next(iter(self._t_ref)))
@@ -344,17 +356,17 @@ class BridgeNode(AvcNode):
         if frame.disturbance is not None:
             sent.append((self.pub_dist, encode_frame(frame.disturbance, k0, self.fs, (), fid)))
         for pub, msg in sent[1:]:
-            pub.publish(msg)
+            self.outbox.put(pub.publish, msg)
         if self.frame < self.cfg.warmup_frames:  # kept for the handshake's re-sends
             self._sent = sent
         self.run_tail.push(e, frame.disturbance)
         self.frame += 1
         self.counters['frames'] += 1
-        self.pub_clock.publish(Clock(clock=stamp(self.frame * self.n, self.fs)))
+        self.outbox.put(self.pub_clock.publish, Clock(clock=stamp(self.frame * self.n, self.fs)))
         if self.frame % self.monitor_decimation == 0:
             values = self._power(e, frame.disturbance)
-            self.monitor(values)
-            self.write_status({**values, 'sim_s': self.frame * self.n / self.fs})
+            self.outbox.put(self.monitor, values)
+            self.outbox.put(self.write_status, {**values, 'sim_s': self.frame * self.n / self.fs})
 
     def _power(self, e: np.ndarray, d: np.ndarray | None) -> dict[str, float]:
         e2 = float(np.mean(e * e))
@@ -423,6 +435,7 @@ class BridgeNode(AvcNode):
         if self.round_trips:
             values['round_trip_p50_ms'], values['round_trip_p99_ms'] = self.round_trip_ms()
         values.update({f'backend/{k}': v for k, v in self.backend.status().items()})
+        values.update(self.outbox.status())
         return values
 
 
