@@ -31,6 +31,7 @@ import pytest
 from avc_bringup.isolation import (  # shared with avc_bringup.faults (fault benchmark)
     child_pids,
     claim_domain_id,
+    clean_after_kill,
     fastdds_shm_clean,
     kill_tree,
     orphan_ports,
@@ -99,8 +100,7 @@ def ros_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[dict[st
         if stale - orphans:
             problems.append('Fast DDS shared-memory files left behind (held by a process that '
                             f'ended without releasing them): {sorted(stale - orphans)}')
-            fastdds_shm_clean()
-            remove_shm({n for n in stale_shm(before) if n.startswith('fastrtps_port')})
+            clean_after_kill(before)
         assert not problems, '; '.join(problems)
     finally:
         kill_tree(child_pids())

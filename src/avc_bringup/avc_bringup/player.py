@@ -274,17 +274,21 @@ def drive_plant(bag: BagData, method: str | None = None, sets: Sequence[str] = (
     return run(config, reference=x[:total], disturbance=d[:total])
 
 
-def result_table(result: Any, title: str) -> str:
-    """The pipeline's summary as a small table."""
-    s = result.summary()
+def summary_outcome(s: dict[str, Any]) -> tuple[int, str]:
+    """run_summary.outcome of a pipeline summary (RunResult.summary())."""
+    att = s.get('attenuation_db')
+    return outcome(bool(s.get('diverged')), None if att is None else [att])
+
+
+def result_table(s: dict[str, Any], title: str) -> str:
+    """A pipeline summary (RunResult.summary()) as a small table, its verdict last."""
     rows = [title]
     for key in ('attenuation_db', 'time_to_20db_s', 'delta_s_db', 'diverged', 'final_w_norm',
                 'samples', 'wall_time_s'):
         value = s.get(key)
         text = f'{value:.4g}' if isinstance(value, float) else str(value)
         rows.append(f'  {key:<16} {text}')
-    att = s.get('attenuation_db')
-    status, reason = outcome(bool(s.get('diverged')), None if att is None else [att])
+    status, reason = summary_outcome(s)
     rows.append(f'verdict: {reason}' + (f' (exit {status})' if status else ''))
     return '\n'.join(rows)
 
@@ -518,10 +522,10 @@ def main(argv: list[str] | None = None) -> int:
             return 0 if report.identical else EXIT_MISMATCH
         if args.drive_plant:
             result = drive_plant(bag, args.method, args.sets)
-            print(result_table(result, f'bag-driven plant ({bag.path}): method '
+            summary = result.summary()
+            print(result_table(summary, f'bag-driven plant ({bag.path}): method '
                                f'{result.config.method}, {len(result.e)} samples of control'))
-            att = result.summary()['attenuation_db']
-            return outcome(result.diverged, None if att is None else [att])[0]
+            return summary_outcome(summary)[0]
         stats = play(bag, args.topics, parse_remaps(args.remap), args.rate, args.lockstep,
                      args.ack_topic, args.step_topic, args.wait_subscribers, args.record,
                      args.record_topics, args.timeout)

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from avc_bringup.gearbox_report import final_overall_db
-from avc_bringup.metrics import DIVERGENCE_FACTOR
+from avc_bringup.metrics import DIVERGENCE_FACTOR, attenuation_db
 from avc_bringup.pipeline import METHODS, PATH_CHANGES, PLANTS, RunConfig, RunResult, run
 from avc_bringup.run_summary import EXIT_DIVERGED, outcome
 
@@ -588,7 +588,7 @@ def main(argv: list[str] | None = None) -> int:
                                             default=_json_default) + '\n')
             print(f'wrote {args.json}', file=sys.stderr)
         return _verdict(result.diverged, None if result.diverged else
-                        [result.summary()['attenuation_db']])
+                        [attenuation_db(result.e, result.d)])
     except BrokenPipeError:  # stdout closed early (`| head`): not an error of the run
         import os
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
