@@ -1,14 +1,14 @@
 """Cost of recording a lock-step run: ``./avc python bench/record_overhead.py [--graph G]``.
 
 A run of 10 s of signal on the 4-process graph (``--graph fir-benchmark``: N = 100, 1000
-frames; ``--graph gearbox``: the demo's gearbox graph, N = 150, 1 s of pre-identification and
-9.5 s of control, 700 frames), alternately without and with the streaming recorder (``./avc
-launch GRAPH --record``'s code path), ``--reps`` times each. Per run: the plant's steady
-real-time factor (after frame 0, from its log) and, with recording, the recorded count of every
-topic against what the lock-step contract says was published (F frames per frame topic, F + 1
-probes, estimates and clocks; F from the plant's log). Prints a table and writes
-bench/out/record_overhead[_gearbox].json. Pass: 0 drops and the median RTF with recording within
-10 % of the median without."""
+frames; ``--graph gearbox``: the demo's gearbox graph, N = 300, its 2 s of pre-identification
+and 9.5 s of control rounded up to whole frames, 384 frames), alternately without and with the
+streaming recorder (``./avc launch GRAPH --record``'s code path), ``--reps`` times each. Per
+run: the plant's steady real-time factor (after frame 0, from its log) and, with recording,
+the recorded count of every topic against what the lock-step contract says was published (F
+frames per frame topic, F + 1 probes, estimates and clocks; F from the plant's log). Prints a
+table and writes bench/out/record_overhead[_gearbox].json. Pass: 0 drops and the median RTF
+with recording within 10 % of the median without."""
 
 from __future__ import annotations
 
@@ -29,8 +29,8 @@ from avc_bringup.recorder import bag_counts
 FRAME_TOPICS = ('/plant/reference', '/plant/error', '/plant/disturbance', '/anc/control',
                 '/spid/error_w', '/actuator/drive')
 PLUS_ONE = ('/spid/probe', '/spid/estimate', '/clock')
-#: Control time per graph: 10 s of signal (the gearbox: + its 1 s of pre-identification, 700
-#: frames of 150 samples; its run length must be whole frames).
+#: Control time per graph: 10 s of signal (the gearbox: + its 2 s of pre-identification; the
+#: launcher rounds the run up to whole frames of 300 samples).
 DEFAULT_DURATION = {'fir-benchmark': 10.0, 'gearbox': 9.5}
 
 

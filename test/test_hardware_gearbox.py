@@ -10,7 +10,7 @@ up to 30 dB (the acceptance asks >= 20 dB of an order; deeper lines approach the
 where a few dB are the noise's own scatter between two runs: order 14 at 500 rpm gave 59 / 43 dB
 in lock-step and 34 / 31 dB on the bridge after 2 s, 53 / 51 dB after 6 s).
 
-Time bounds (a busy 2-core machine): each run is 1 s of pre-identification + 6.02 s of control
+Time bounds (a busy 2-core machine): each run is 2 s of pre-identification + 6.01 s of control
 = 234 frames of 30 ms; lock-step runs at about 1-2.5 x real time (<= 7 s), the bridge at real
 time after its 50-frame handshake (~8 s); with start-up (kernels loaded, discovery: up to ~15 s
 on a loaded machine) each launch takes well under 50 s (110 s allowed), and the test's bound
@@ -34,7 +34,7 @@ import pytest
 from avc_bringup import run_summary
 from avc_bringup.presets import GEARBOX_CUTOFF_HZ, GEARBOX_FADE_HZ
 
-DURATION = '6'  # s of control, as README gives it (rounded up to 6.02 s: whole frames)
+DURATION = '6'  # s of control, as README gives it (rounded up to 6.01 s: whole frames)
 CAP_DB = 30.0
 NODES = ['plant', 'controller', 'identifier', 'driver']
 
@@ -86,7 +86,7 @@ def measured(tmp_path: Path, domain: str, tag: str, graph: str, duration: str, f
 def gearbox(tmp_path: Path, domain: str, tag: str, *extra: str) -> run_summary.RunSummary:
     out, summary = measured(tmp_path, domain, tag, 'gearbox', DURATION, FRAMES, *extra)
     assert 'overall attenuation (last 0.5 s, sensors s3/s4)' in out, out
-    assert '--duration 6 s rounded up to 6.02 s' in out, out
+    assert '--duration 6 s rounded up to 6.01 s' in out, out
     return summary
 
 
@@ -108,7 +108,7 @@ def test_the_gearbox_on_the_bridge_is_controlled_as_in_lock_step(ros_env, tmp_pa
         for a, b in zip(o_l['attenuation_db'], o_r['attenuation_db'], strict=True):
             assert abs(min(a, CAP_DB) - min(b, CAP_DB)) <= 3.0, (o_l, o_r)
         compared += 1
-    assert compared >= 15, compared  # 500 rpm: orders 1-16 below 3800 Hz
+    assert compared >= 18, compared  # 500 rpm: orders 1-19 below 4500 Hz
     assert not rig.diverged and rig.counter('watchdog_resets') == 0
 
 

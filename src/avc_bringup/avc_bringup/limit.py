@@ -51,8 +51,8 @@ from avc_bringup.bounded_forces import bounded_step
 from gear_plant_sim.gearbox import GearboxParams, GearboxPlant
 from gear_plant_sim.gearbox.linear import frf_discrete
 
-#: Default cut-off as a fraction of fs (0.45 fs: below the anti-aliasing roll-off).
-DEFAULT_CUTOFF_FRACTION = 0.45
+#: Default cut-off as a fraction of fs (0.48 fs: the controller's, presets.GEARBOX_CUTOFF_HZ).
+DEFAULT_CUTOFF_FRACTION = 0.48
 #: The harmonic-balance iteration stops when every controlled line left in e is below this
 #: fraction of the largest line of d.
 CONVERGENCE_TOL = 1e-3
@@ -206,7 +206,7 @@ def harmonic_limit(
     :param rpm: motor speed (> 0).
     :param fs: sample rate [Hz].
     :param cutoff_hz: control every order h with h f_m < cutoff_hz (0 < cutoff_hz <= fs/2);
-        default 0.45 fs. Not together with ``orders``.
+        default 0.48 fs. Not together with ``orders``.
     :param load_torque: load torque T_l [N m]; None = ``GearboxParams().T_l``.
     :param noise_std: sensor noise std [m/s^2] (the same samples in every run of one seed).
     :param seed: the plant's noise seed.

@@ -83,14 +83,18 @@ GEARBOX_WATCHDOG_TAU = 2000.0
 GEARBOX_WATCHDOG_MEMORY = 10000.0
 #: Every order (gearbox_run_config): the cut-off of the controlled orders [Hz] and its taper,
 #: the Newton step, S_hat length and steps (docs/ALGORITHM.md, "Every order").
-GEARBOX_CUTOFF_HZ = 4500.0  # 0.45 fs
-GEARBOX_FADE_HZ = 700.0
+GEARBOX_CUTOFF_HZ = 4800.0  # 0.48 fs
+GEARBOX_FADE_HZ = 300.0
 GEARBOX_REFERENCE_FADE = 200  # samples
 GEARBOX_NEWTON_MU = 0.2
 GEARBOX_ALL_FRAME = 300  # samples: 7 / 14 mesh periods at 500 / 1000 rpm
 GEARBOX_NEWTON_REG = 1e-6
 GEARBOX_ALL_TAPS_S = 256
 GEARBOX_ALL_MU_S = 0.2
+#: The pre-identification's S_hat step decays as n1 / n after this many LMS time constants,
+#: over a pre-identification of GEARBOX_ALL_PREID_S.
+GEARBOX_PREID_ANNEAL = 3.0
+GEARBOX_ALL_PREID_S = 2.0
 #: The identification gate of 'modified' (docs/ALGORITHM.md, "Every order").
 GEARBOX_GATE_RATIO = 0.001
 GEARBOX_GATE_TAU = 1000  # samples
@@ -238,10 +242,16 @@ def gearbox_run_config(*, orders: str | tuple[int, ...] = 'auto',
       N = 300 samples (the same attenuation as 150, and half the graph's per-frame hops: the
       lock-step graph ran at 3.1x real time instead of 2.65x when measured; 2.0-2.5x on
       another day of this virtual machine, README);
+    * the cut-off 0.48 fs and a fade band of 300 Hz (README, "Per speed": at 0.45 fs with a
+      700 Hz fade 16 of 40 random speeds reached 15 dB; the orders of 4.5-4.8 kHz carry it at
+      1300-1450 rpm), possible since the annealed pre-identification knows S there;
     * S_hat: L_s = 256 taps (128 truncate the lightly damped low-order response: 1.7 dB of
-      error at f_m, SPEC §8), 1 s pre-identification with a constant 100 N^2 probe and
-      mu_s = 0.2 (10 N^2 leaves the orders above 3.5 kHz, in the anti-alias roll-off, 0-6 dB
-      off);
+      error at f_m, SPEC §8), 2 s pre-identification with a constant 100 N^2 probe and
+      mu_s = 0.2, annealed after GEARBOX_PREID_ANNEAL time constants (0.38 s): the constant
+      step's misadjustment left the orders above 3.8 kHz, in the anti-alias roll-off, 0-10 dB
+      off (Delta S), the annealed step -17 to -21 dB (2 s; 1 s: -7 to -10 dB, and an order
+      near the cut-off the guard had to switch off; docs/ALGORITHM.md, "Annealed
+      pre-identification");
     * the probe during control ('modified'): Eq. 19 weighted by the energy of q (the part of
       e_w the reference predicts, the controlled orders' residual), e_ref^2 = 30 x its mean in
       the second half of the pre-identification, capped so that the modelled probe response
@@ -278,14 +288,15 @@ def gearbox_run_config(*, orders: str | tuple[int, ...] = 'auto',
                           watchdog_factor=GEARBOX_GATE_WATCHDOG)
     controller.update(overrides.pop('controller_options', {}) or {})
     identifier: dict[str, Any] = {'energy_ref': 0.0 if online else 1.0,
-                                  'energy_ref_factor': GEARBOX_ENERGY_REF_FACTOR}
+                                  'energy_ref_factor': GEARBOX_ENERGY_REF_FACTOR,
+                                  'preid_anneal': GEARBOX_PREID_ANNEAL if online else 0.0}
     if modified:
         identifier.update(probe_weight='q', probe_ratio=GEARBOX_PROBE_RATIO, held_probe=True)
     else:  # the paper's baselines: the constant-probe step, no gate
         identifier.update(normalize_probe=False)
     identifier.update(overrides.pop('identifier_options', {}) or {})
     cfg = RunConfig(plant='gearbox', method=method, fs=10_000.0, frame=GEARBOX_ALL_FRAME,
-                    duration_s=2.0, preid_s=GEARBOX_PREID_S if online else 0.0, seed=0,
+                    duration_s=2.0, preid_s=GEARBOX_ALL_PREID_S if online else 0.0, seed=0,
                     taps=GEARBOX_ALL_TAPS_S, taps_w=1, taps_q=1, mu_w=GEARBOX_NEWTON_MU,
                     mu_s=GEARBOX_ALL_MU_S, probe_variance=GEARBOX_ALL_PROBE_VARIANCE,
                     plant_options=plant, controller_options=controller,

@@ -1,9 +1,9 @@
 """Tests of the attenuation limit (avc_bringup.limit); ~5 s (one full and a few linear-only runs).
 
-Measured at seed 0 (bench/gearbox_limit.py), 500 rpm, 0.45 fs: linear limit 17.97 / 19.86 dB
-(s3 / s4), linear LS forces open loop 7.59 / 8.27 dB, harmonic-balance fixed point 18.88 /
-20.71 dB after 7 updates, largest force 45.9 N at 13 f_m; with the 5 kHz cut-off 21.01 / 22.71
-dB (21 orders).
+Measured at seed 0 (bench/gearbox_limit.py), 500 rpm, 0.45 fs (the earlier default cut-off;
+0.48 fs now): linear limit 17.97 / 19.86 dB (s3 / s4), linear LS forces open loop 7.59 / 8.27
+dB, harmonic-balance fixed point 18.88 / 20.71 dB after 7 updates, largest force 45.9 N at
+13 f_m; with the 5 kHz cut-off 21.01 / 22.71 dB (21 orders).
 """
 
 import json
@@ -25,8 +25,9 @@ def at_500():
 
 def test_orders_below_the_cutoff(at_500):
     f_m = GearboxParams().mesh_frequency(500.0)
-    assert at_500.orders == tuple(range(1, math.floor(0.45 * FS / f_m) + 1))  # 19 orders
-    assert at_500.cutoff_hz == pytest.approx(0.45 * FS)
+    cut = limit.DEFAULT_CUTOFF_FRACTION * FS  # 0.48 fs, the controller's
+    assert at_500.orders == tuple(range(1, math.floor(cut / f_m) + 1))  # 20 orders
+    assert at_500.cutoff_hz == pytest.approx(cut)
     full = limit.harmonic_limit(500.0, cutoff_hz=FS / 2, simulate=False)
     assert len(full.orders) == 21 and full.orders[-1] * f_m < FS / 2
 
@@ -96,7 +97,7 @@ def test_line_fit_matches_hann_amplitudes(at_500):
 
 
 def test_cached_and_json(at_500):
-    again = limit.harmonic_limit(500, cutoff_hz=0.45 * FS)
+    again = limit.harmonic_limit(500, cutoff_hz=limit.DEFAULT_CUTOFF_FRACTION * FS)
     assert again is at_500
     out = json.loads(json.dumps(at_500.as_dict(), allow_nan=False))
     assert out['orders'][0] == 1 and len(out['limit_db']) == 2

@@ -59,8 +59,8 @@ def test_run_speeds() -> None:
 # ------------------------------------------------------------------------- gearbox_run_config
 def test_gearbox_run_config_auto_orders() -> None:
     cfg = gearbox_run_config()
-    assert cfg.plant_options['harmonics'] == tuple(range(1, 20))
-    assert cfg.plant_options['order_cutoff_hz'] == GEARBOX_CUTOFF_HZ == 4500.0
+    assert cfg.plant_options['harmonics'] == tuple(range(1, 21))  # 20 f_m = 4667 Hz
+    assert cfg.plant_options['order_cutoff_hz'] == GEARBOX_CUTOFF_HZ == 4800.0
     assert cfg.plant_options['order_fade_hz'] == GEARBOX_FADE_HZ
     assert cfg.plant_options['reference_fade'] == GEARBOX_REFERENCE_FADE
     assert cfg.plant_options['reference_gain'] == 'unit'
@@ -69,13 +69,13 @@ def test_gearbox_run_config_auto_orders() -> None:
         tuple(range(1, 7))
     # a ramp or a step down to a lower speed sets the orders by that speed
     assert gearbox_run_config(speed_ramps=((0.0, 2.0, 1500.0),)).plant_options[
-        'harmonics'] == tuple(range(1, 20))
+        'harmonics'] == tuple(range(1, 21))
     assert gearbox_run_config(plant_options={'rpm': 1500.0},
                               speed_steps=((1.0, 500.0),)).plant_options['harmonics'] == \
-        tuple(range(1, 20))
+        tuple(range(1, 21))
     assert gearbox_run_config(plant_options={'rpm': 1500.0},
                               speed_ramps=((0.5, 1.0, 1000.0),)).plant_options['harmonics'] == \
-        tuple(range(1, 10))  # 9 f_m = 4200 Hz at 1000 rpm
+        tuple(range(1, 11))  # 10 f_m = 4667 Hz at 1000 rpm
     # another cut-off: the plant's taper and the orders follow it
     c = gearbox_run_config(cutoff_hz=3000.0)
     assert c.plant_options['order_cutoff_hz'] == 3000.0
@@ -109,26 +109,27 @@ def test_gearbox_run_config_overrides_merge_and_identifier() -> None:
     assert cfg.plant_options['noise_std'] == 0.0 and cfg.plant_options['reference'] == 'tacho'
     assert cfg.duration_s == 0.5
     ident = cfg.identifier_config()
-    assert ident.energy_ref == 0.0 and ident.preid_samples == 10000
+    assert ident.energy_ref == 0.0 and ident.preid_samples == 20000  # 2 s
+    assert ident.preid_anneal == 3.0  # annealed after 3 time constants
     # 'modified': the gate (mirrored from the controller) with the normalised step while held
     assert ident.mu_s == 0.1 and ident.normalize_probe and ident.gate
     assert ident.probe_weight == 'q' and ident.held_probe
     ref = gearbox_run_config(method=GEARBOX_REFERENCE_METHOD)
     assert ref.preid_s == 0.0 and ref.identifier_config().energy_ref == 1.0
-    assert ref.plant_options['harmonics'] == tuple(range(1, 20))
+    assert ref.plant_options['harmonics'] == tuple(range(1, 21))
 
 
 # ------------------------------------------------------------------------- RunConfig.speed_ramps
 def test_speed_ramps_in_plant_samples() -> None:
     cfg = gearbox_run_config(speed_ramps=((0.0, 2.0, 1500.0),))
     cfg.validate()
-    assert cfg.preid_samples == 10000
+    assert cfg.preid_samples == 20000
     opts = cfg.gearbox_plant_options()
-    assert opts['speed_ramps'] == ((10000, 30000, 1500.0),)
-    assert opts['track_disturbance'] is True and opts['harmonics'] == tuple(range(1, 20))
+    assert opts['speed_ramps'] == ((20000, 40000, 1500.0),)
+    assert opts['track_disturbance'] is True and opts['harmonics'] == tuple(range(1, 21))
     two = gearbox_run_config(speed_ramps=((0.25, 0.5, 1000.0), (0.5, 1.2345, 700)))
-    assert two.gearbox_plant_options()['speed_ramps'] == ((12500, 15000, 1000.0),
-                                                          (15000, 22345, 700.0))
+    assert two.gearbox_plant_options()['speed_ramps'] == ((22500, 25000, 1000.0),
+                                                          (25000, 32345, 700.0))
     assert isinstance(two.gearbox_plant_options()['speed_ramps'][1][2], float)
     # no pre-identification (the reference method): from sample 0
     ref = gearbox_run_config(method=GEARBOX_REFERENCE_METHOD, speed_ramps=((0.0, 2.0, 1500.0),))
@@ -145,7 +146,7 @@ def test_speed_ramps_build_the_plant() -> None:
     opts = cfg.gearbox_plant_options()
     opts.pop('track_disturbance')
     p = GearboxPlant(fs=cfg.fs, **opts)
-    assert p.harmonics == tuple(range(1, 20)) and p.order_cutoff_hz == 4500.0
+    assert p.harmonics == tuple(range(1, 21)) and p.order_cutoff_hz == 4800.0
     for _ in range(3):  # to sample 300 = control sample 200: the middle of the ramp
         p.reference(100)
         p.step(np.zeros((100, 2)))

@@ -26,24 +26,24 @@ def test_gearbox_run_prints_the_overall_line_first_and_writes_the_report(tmp_pat
     assert lines[0].startswith('overall attenuation at the error sensors')
     assert '500 rpm (f_m 233.3 Hz)' in lines[2]
     assert any(line.startswith('acceptance') for line in lines)
-    assert 'load torque         5 N m' in out and 'orders              1 .. 19' in out
+    assert 'load torque         5 N m' in out and 'orders              1 .. 20' in out
     data = json.loads(path.read_text())
     for key in ('segments', 'diverged', 'max_drive_n', 'cutoff_hz', 'params', 'wall_time_s'):
         assert key in data
-    assert data['diverged'] is False and data['cutoff_hz'] == 4500.0
+    assert data['diverged'] is False and data['cutoff_hz'] == 4800.0
     (seg,) = data['segments']
     for key in ('overall_attenuation_db', 'limit_db', 'orders', 'probe_gain_db_drop',
                 'max_drive_n', 'converged_after_s'):
         assert key in seg
     assert len(seg['overall_attenuation_db']) == 2 and len(seg['limit_db']) == 2
-    assert [o['order'] for o in seg['orders']] == list(range(1, 20))
+    assert [o['order'] for o in seg['orders']] == list(range(1, 21))
     for key in ('order', 'f_hz', 'd_amplitude', 'e_amplitude', 'e_floor', 'attenuation_db'):
         assert key in seg['orders'][0]
     params = data['params']
     assert params['plant'] == 'gearbox' and params['duration_s'] == 0.6
     assert params['plant_options']['rpm'] == 500.0
     assert params['plant_options']['params'] == {'T_l': 5.0}
-    assert params['plant_options']['harmonics'] == list(range(1, 20))
+    assert params['plant_options']['harmonics'] == list(range(1, 21))
 
 
 def test_a_diverged_gearbox_run_says_so_and_exits_3(monkeypatch, capsys):
@@ -66,7 +66,7 @@ def test_gearbox_defaults_are_the_preset_and_options_override_only_when_given():
     cfg = config('--plant', 'gearbox')
     assert cfg == preset
     assert (cfg.frame, cfg.taps, cfg.mu_w, cfg.preid_s, cfg.duration_s) == \
-        (preset.frame, preset.taps, preset.mu_w, 1.0, 2.0)
+        (preset.frame, preset.taps, preset.mu_w, 2.0, 2.0)
     cfg = config('--plant', 'gearbox', '--method', 'eriksson', '--seed', '3', '--frame', '100',
                  '--probe-variance', '5', '--mu-w', '0.1', '--duration', '1.5',
                  '--change-at', '0.5', '--change', 'gain3', '--rpm', '600',
@@ -80,7 +80,7 @@ def test_gearbox_defaults_are_the_preset_and_options_override_only_when_given():
     cfg = config('--plant', 'gearbox', '--speed-step', '1.5:1000', '--speed-step', '0.5:700',
                  '--duration', '2')
     assert cfg.speed_steps == ((0.5, 700.0), (1.5, 1000.0))
-    assert cfg.plant_options['harmonics'] == tuple(range(1, 20))  # auto at 500 rpm
+    assert cfg.plant_options['harmonics'] == tuple(range(1, 21))  # auto at 500 rpm
 
 
 def test_speed_ramps_run_one_after_another_from_the_start_of_control():
@@ -106,8 +106,8 @@ G = ['--plant', 'gearbox']
     (G + ['--orders', '1,x'], '--orders'),
     (G + ['--orders', '2,2'], '--orders 2,2'),
     (G + ['--orders', '1,22'], '--orders 1,22'),  # 22 f_m = 5133 Hz at 500 rpm > Nyquist
-    (G + ['--rpm', '10000', '--orders', '1'], '--orders 1'),  # above the cut-off
-    (G + ['--rpm', '10000'], '--orders auto'),  # no order below the cut-off
+    (G + ['--rpm', '10400', '--orders', '1'], '--orders 1'),  # f_m 4853 Hz: above the cut-off
+    (G + ['--rpm', '10400'], '--orders auto'),  # no order below the cut-off
     (G + ['--speed-ramp', '500:1000:0'], '--speed-ramp 500:1000:0'),
     (G + ['--speed-ramp', '500:1000:-1'], '--speed-ramp 500:1000:-1'),
     (G + ['--speed-ramp', '500:1000'], '--speed-ramp'),

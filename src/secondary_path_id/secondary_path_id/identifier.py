@@ -14,6 +14,9 @@ with the step mu_n (docs/ALGORITHM.md):
                             to >= sigma^2 when the watchdog fires)
     gate open (W adapts):   mu_n = track_factor mu_s / (L sigma^2)
     paper / plain:          mu_n = mu_s / (L sigma^2)
+where mu_s, during the pre-identification with ``preid_anneal`` = a > 0, decays as mu_s n1 / n
+once n (the samples identified) passes n1 = a L / mu_s, a LMS time constants (docs/ALGORITHM.md,
+"Annealed pre-identification").
 The gate is the controller's (avc_common.supervisor), run here on the same e, e_w, e_s with the
 same parameters, so that both nodes switch on the same sample.
 
@@ -120,6 +123,13 @@ class IdentifierConfig:
                                 'probe j by the energy of e_w,j alone', read_only=True)
     preid_samples: int = param(0, 'samples of offline pre-identification (constant probe, no '
                                'control) before control starts', lo=0, hi=10**9, read_only=True)
+    preid_anneal: float = param(0.0, 'pre-identification: after this many LMS time constants '
+                                'L_s / mu_s [samples] the S_hat step decays as n1 / n '
+                                '(stochastic approximation: S_hat tends to the least-squares '
+                                'estimate over the pre-identification instead of keeping the '
+                                "constant step's misadjustment, which swamps S where it is "
+                                'small); 0: constant step (the paper)', lo=0.0, hi=1e6,
+                                read_only=True)
     seed: int = param(0, 'seed of the probe stream (PCG64)', lo=0, hi=2**63 - 1, read_only=True)
 
 
@@ -192,6 +202,7 @@ class OnlineIdentifier:
         # Eq. 19 gain for the next frame (per actuator if decentralised): e_w(-1) = 0 -> v'(0) = 0.
         self.gain: float | np.ndarray = 0.0
         self.samples = 0  # samples identified so far
+        self._mu = config.mu_s  # mu_s of the frame in update()
         # e_ref^2 of the Eq. 19 gain; energy_ref = 0: measured over the second half of the
         # pre-identification ([sum e_w^2, count] meanwhile, e_ref^2 = 1 until it is known)
         if not config.energy_ref and not config.preid_samples:
@@ -273,8 +284,12 @@ class OnlineIdentifier:
         """
         if self._v_delay is not None:
             v = self._v_delay.push(v)
-        if self.fast:
-            return self._update_fast(e, v, q)
+        self._mu = self.mu_s_now(len(e))  # the frame's mu_s, from the state before it
+        return self._update_fast(e, v, q) if self.fast else self._update_numpy(e, v, q)
+
+    def _update_numpy(self, e: np.ndarray, v: np.ndarray,
+                      q: np.ndarray | None) -> IdentifierOutput:
+        """update() in numpy (the reference form of the kernels)."""
         cfg = self.config
         n = len(e)
         v2 = self._v_line.push(v).reshape(n, -1)  # (N, J L_s): v'_j(n - l)
@@ -333,8 +348,8 @@ class OnlineIdentifier:
             sup.decentralized, self._s_open3,
             cfg.probe != 'off' or self.samples < cfg.preid_samples,
             (1.0 - cfg.leak_s) ** n if cfg.leak_s else 1.0,
-            self.step_size,
-            cfg.normalize_probe, cfg.mu_s, cfg.taps, cfg.probe_variance, cfg.probe_floor,
+            self._frame_step(),
+            cfg.normalize_probe, self._mu, cfg.taps, cfg.probe_variance, cfg.probe_floor,
             cfg.track_factor, (1.0 - 1.0 / cfg.gate_tau) ** n,
             self.samples + n > cfg.preid_samples, self._aux)
         if gate:
@@ -384,7 +399,7 @@ class OnlineIdentifier:
         if not cfg.decentralized:
             return self._step_common(n, p_v, opened)
         # Step per sensor row k (decentralised: row k <-> actuator j = k).
-        step = np.full(self.k, self.step_size)
+        step = np.full(self.k, self._frame_step())
         var = cfg.probe_variance
         if cfg.normalize_probe and var > 0:
             # While W is held: per unit of the probe power actually applied (the Eq. 19
@@ -398,29 +413,30 @@ class OnlineIdentifier:
                 if not cfg.decentralized:
                     self._p_v = float(self._p_v[0])
             self._p_v = decay * self._p_v + (1.0 - decay) * p_v
-            step[:] = cfg.mu_s / (cfg.taps * np.maximum(self._p_v, cfg.probe_floor * var))
+            step[:] = self._mu / (cfg.taps * np.maximum(self._p_v,
+                                                                cfg.probe_floor * var))
         if opened is not None and self.samples + n > cfg.preid_samples and opened.any():
             # W adapts in this frame (gate open): tracking step, per unit sigma^2 (never per
             # unit of the faded probe power, which would amplify the residual as e_w -> 0).
             rows = np.broadcast_to(opened, (self.k,))
-            step[rows] = self.step_size * cfg.track_factor
+            step[rows] = self._frame_step() * cfg.track_factor
         return step
 
     def _step_common(self, n: int, p_v: float, opened: np.ndarray | None) -> np.ndarray:
         """:meth:`_step` with one gate for all sensors: the same arithmetic on Python floats
         (a frame costs a few us of numpy scalar calls otherwise)."""
         cfg = self.config
-        step = self.step_size
+        step = self._frame_step()
         var = cfg.probe_variance
         if cfg.normalize_probe and var > 0:
             decay = (1.0 - 1.0 / cfg.gate_tau) ** n
             if opened is not None and self.supervisor.any_fired:
                 self._p_v = max(self._p_v, var)
             self._p_v = decay * self._p_v + (1.0 - decay) * p_v
-            step = cfg.mu_s / (cfg.taps * max(self._p_v, cfg.probe_floor * var))
+            step = self._mu / (cfg.taps * max(self._p_v, cfg.probe_floor * var))
         if (opened is not None and self.samples + n > cfg.preid_samples
                 and self.supervisor.any_open):
-            step = self.step_size * cfg.track_factor
+            step = self._frame_step() * cfg.track_factor
         self._step_buf[:] = step
         return self._step_buf
 
@@ -511,12 +527,31 @@ class OnlineIdentifier:
         self._ve[...] = 0.0
         self._pending = None
 
+    def mu_s_now(self, n: int) -> float:
+        """mu_s for the frame of n samples about to be identified: ``mu_s``, or during an
+        annealed pre-identification (``preid_anneal``) mu_s n1 / m once m > n1 = preid_anneal
+        L_s / mu_s, m the samples identified at the frame's end. (A watchdog's
+        re-identification keeps the constant step: annealed from the watchdog on, 14 of 120
+        reversals at 500 rpm did not come back, 6 of them at 6 dB, against 14 at 13-17 dB with
+        the constant step; docs/ALGORITHM.md.)"""
+        cfg = self.config
+        if not cfg.preid_anneal or cfg.mu_s <= 0.0 or self.samples >= cfg.preid_samples:
+            return cfg.mu_s
+        m = self.samples + n
+        n1 = cfg.preid_anneal * cfg.taps / cfg.mu_s
+        return cfg.mu_s if m <= n1 else cfg.mu_s * n1 / m
+
+    def _frame_step(self) -> float:
+        """The LMS step mu_s / (L_s sigma^2) of the frame in update() (mu_s: its mu_s_now)."""
+        var = self.config.probe_variance
+        return 0.0 if var == 0 else self._mu / (self.config.taps * var)
+
     @property
     def step_size(self) -> float:
-        """The applied LMS step mu_s / (L_s sigma^2) (0 when the probe variance is 0)."""
-        cfg = self.config
-        var = cfg.probe_variance
-        return 0.0 if var == 0 else cfg.mu_s / (cfg.taps * var)
+        """The LMS step mu_s / (L_s sigma^2) of the next sample (0 when the probe variance
+        is 0; mu_s annealed in the pre-identification, :meth:`mu_s_now`)."""
+        var = self.config.probe_variance
+        return 0.0 if var == 0 else self.mu_s_now(1) / (self.config.taps * var)
 
 
 def delta_s_db(s_true: np.ndarray, s_hat: np.ndarray) -> float:
