@@ -151,7 +151,8 @@ def test_gearbox_graph_parameters() -> None:
     assert params['controller']['gate_ratio'] == params['identifier']['gate_ratio'] == 0.001
     assert params['identifier']['energy_ref'] == ident.energy_ref == 0.0
     assert params['identifier']['probe_weight'] == 'q' and params['identifier']['held_probe']
-    assert params['controller']['num_references'] == 40
+    assert params['controller']['num_references'] == 40 + 34  # + the aliases of 11-27 f_m
+    assert params['controller']['passive_refs'] == 34
     assert params['driver']['num_actuators'] == params['driver']['num_errors'] == 2
 
 

@@ -79,7 +79,7 @@ class BridgeNodeConfig(PlantSidePeerCounts):
                                  read_only=True)
     frame_size: int = param(100, 'samples per frame N', lo=1, hi=1000, read_only=True)
     fs: float = param(10_000.0, 'sample rate [Hz]', lo=1.0, hi=1e6, read_only=True)
-    num_references: int = param(1, 'reference sensors I', lo=1, hi=64, read_only=True)
+    num_references: int = param(1, 'reference sensors I', lo=1, hi=256, read_only=True)
     num_actuators: int = param(1, 'actuators J', lo=1, hi=64, read_only=True)
     num_errors: int = param(1, 'error sensors K', lo=1, hi=64, read_only=True)
     duration_s: float = param(0.0, 'run length [s]; 0 runs until stopped', lo=0.0, hi=1e7,

@@ -75,7 +75,7 @@ class ControllerNodeConfig:
 
     frame_size: int = param(100, 'samples per frame N', lo=1, hi=1000, read_only=True)
     fs: float = param(10_000.0, 'sample rate [Hz]', lo=1.0, hi=1e6, read_only=True)
-    num_references: int = param(1, 'reference channels I', lo=1, hi=64, read_only=True)
+    num_references: int = param(1, 'reference channels I', lo=1, hi=256, read_only=True)
     num_actuators: int = param(1, 'actuators J', lo=1, hi=64, read_only=True)
     num_errors: int = param(1, 'error sensors K', lo=1, hi=64, read_only=True)
     s_hat_taps: int = param(32, 'taps L_s of the secondary-path estimates', lo=1, hi=4096,

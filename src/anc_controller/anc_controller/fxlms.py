@@ -123,6 +123,12 @@ class ControllerConfig:
         0.02, "an order's level without control holds while its frequency stays within this "
         'fraction of the frequency it was measured at (the order guard; beyond it the order is '
         'not guarded until W is reset)', lo=1e-6, hi=1.0)
+    passive_refs: int = param(
+        0, "w_step='newton': the last P reference channels are for Q(z) only, their W held at "
+        'zero and left out of the Newton step (the aliases of the mesh orders above fs/2 that '
+        'the tacho reference carries, GearboxPlant alias_orders: Q predicts them in e_w and '
+        'e_s, and no drive at a folded frequency can cancel an alias); a multiple of '
+        'newton_block', lo=0, hi=10**6, read_only=True)
     norm_eps: float = param(1e-6, 'regularisation eps of the normalised steps', lo=0.0, hi=1e6)
     decentralized: bool = param(False, 'adapt only W_jj and Q_kk (needs I = J = K): one loop per '
                                 'reference/actuator/sensor triple', read_only=True)
@@ -610,6 +616,11 @@ class AdaptiveController:
         if self._newton and (config.decentralized or config.normalized or config.leak_w):
             raise ValueError("w_step='newton' has its own normalisation and effort weight: it "
                              'takes neither decentralized, normalized nor leak_w')
+        if config.passive_refs and (not self._newton or config.passive_refs >= self.i
+                                    or config.passive_refs % config.newton_block):
+            raise ValueError(f"passive_refs {config.passive_refs} needs w_step='newton', fewer "
+                             f'than the {self.i} references and whole Newton blocks of '
+                             f'{config.newton_block}')
         if config.decentralized and not self.i == self.j == self.k:
             raise ValueError('decentralized control needs I = J = K, got '
                              f'I={self.i}, J={self.j}, K={self.k}')
@@ -896,10 +907,21 @@ class AdaptiveController:
                     self.force_weight = 0.0
         power = np.einsum('ni,ni->i', x, x) / max(len(x), 1)
         reg = cfg.newton_reg if cfg.newton_reg else 1e-12
-        step = newton_direction(xf2, eps, self._w2, power, self.w.shape, cfg.newton_block, reg,
-                                self.force_weight)
+        act = self.i - cfg.passive_refs  # the channels W may use (passive_refs: Q's only)
+        if act < self.i:
+            lw = self.w.shape[2]
+            xf2 = xf2.reshape(len(xf2), self.j, self.i, lw)[:, :, :act, :].reshape(len(xf2), -1)
+            w2 = self.w[:, :act, :].reshape(self.j, -1)
+            power = power[:act]
+        else:
+            w2 = self._w2
+        step = newton_direction(xf2, eps, w2, power, (self.j, act, self.w.shape[2]),
+                                cfg.newton_block, reg, self.force_weight)
         if step is not None:
-            self._w2 -= self._mu_w() * step
+            if act < self.i:
+                self.w[:, :act, :] -= self._mu_w() * step.reshape(self.j, act, -1)
+            else:
+                self._w2 -= self._mu_w() * step
         if self.order_guard is not None and zero is not None:
             off = self.order_guard.observe(x, e_obs, zero, self.samples, self._lag_frames)
             if off.any():

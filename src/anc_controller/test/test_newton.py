@@ -215,3 +215,47 @@ def test_the_force_limit_holds_the_drive_and_keeps_the_cheap_order() -> None:
     assert peaks[-10:].max() <= 1.15 * limit, (peaks[-10:].max(), limit)
     assert weights.max() > 0.0
     assert lines[0] < 0.1 and 0.2 < lines[1] < 0.9, lines
+
+
+@pytest.mark.parametrize('fast', [False, True])
+def test_passive_references_are_left_to_q(fast: bool) -> None:
+    """passive_refs: the last channels (an alias tone near the first) take no part in W: W
+    equals, bit for bit, that of a controller that never saw them, and stays zero there."""
+    rng = np.random.default_rng(5)
+    s = 0.5 * rng.standard_normal((2, 2, 8))
+    n, frames = 64, 30
+    t = np.arange(frames * n)
+    x_all = np.stack([np.cos(0.4 * t), np.sin(0.4 * t), np.cos(0.41 * t), np.sin(0.41 * t)], 1)
+    d_all = np.stack([np.sin(0.4 * t + 1) + 0.3 * np.cos(0.41 * t),
+                      0.5 * np.cos(0.4 * t) - 0.2 * np.sin(0.41 * t)], 1)
+
+    def loop(i: int, passive: int) -> tuple[np.ndarray, np.ndarray]:
+        cfg = ControllerConfig(method='fxlms', taps_w=1, taps_q=1, mu_w=0.5, gate=False,
+                               watchdog_factor=0.0, w_step='newton', newton_reg=1e-6,
+                               passive_refs=passive)
+        ctl = AdaptiveController(cfg, i, 2, 2, 8, fixed_s_hat=s, fast=fast)
+        plant = TapDelayLine(2, 8)
+        ys = []
+        for f in range(frames):
+            sl = slice(f * n, (f + 1) * n)
+            y = ctl.control(x_all[sl, :i]).y
+            e = d_all[sl] + fir_apply(plant.push(y), s)
+            ctl.update(e, e, e)
+            ys.append(y)
+        return ctl.w.copy(), np.concatenate(ys)
+
+    w_p, y_p = loop(4, 2)
+    w_2, y_2 = loop(2, 0)
+    np.testing.assert_array_equal(w_p[:, 2:, :], 0.0)
+    np.testing.assert_array_equal(w_p[:, :2, :], w_2)
+    np.testing.assert_array_equal(y_p, y_2)
+    assert np.abs(w_2).max() > 0.1  # W did adapt
+
+
+def test_passive_references_need_the_newton_step_and_whole_blocks() -> None:
+    for kw, i in (({'w_step': 'lms', 'passive_refs': 2}, 4),
+                  ({'w_step': 'newton', 'passive_refs': 1}, 4),
+                  ({'w_step': 'newton', 'passive_refs': 4}, 4)):
+        cfg = ControllerConfig(taps_w=1, taps_q=1, **kw)
+        with pytest.raises(ValueError, match='passive_refs'):
+            AdaptiveController(cfg, i, 2, 2, 8)

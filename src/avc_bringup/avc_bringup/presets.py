@@ -85,6 +85,8 @@ GEARBOX_WATCHDOG_MEMORY = 10000.0
 #: the Newton step, S_hat length and steps (docs/ALGORITHM.md, "Every order").
 GEARBOX_CUTOFF_HZ = 4800.0  # 0.48 fs
 GEARBOX_FADE_HZ = 300.0
+#: The aliases of the mesh orders between fs/2 and this frequency are in Q's reference (W off).
+GEARBOX_ALIAS_MAX_HZ = 6500.0
 GEARBOX_REFERENCE_FADE = 200  # samples
 GEARBOX_NEWTON_MU = 0.2
 GEARBOX_ALL_FRAME = 300  # samples: 7 / 14 mesh periods at 500 / 1000 rpm
@@ -226,8 +228,19 @@ def auto_orders(speeds: list[float], cutoff_hz: float, teeth: int = 28) -> tuple
     return tuple(range(1, h + 1))
 
 
+def alias_orders(speeds: list[float], fs: float, alias_max_hz: float,
+                 teeth: int = 28) -> tuple[int, ...]:
+    """The mesh orders h whose h f_m lies in (fs/2, alias_max_hz] at some speed between the
+    run's lowest and highest (their aliases fall below fs/2)."""
+    f_lo, f_hi = min(speeds) * teeth / 60.0, max(speeds) * teeth / 60.0
+    return tuple(h for h in range(1, int(alias_max_hz // f_lo) + 1)
+                 if h * f_hi > fs / 2 and h * f_lo <= alias_max_hz)
+
+
 def gearbox_run_config(*, orders: str | tuple[int, ...] = 'auto',
-                       cutoff_hz: float = GEARBOX_CUTOFF_HZ, **overrides: Any) -> RunConfig:
+                       cutoff_hz: float = GEARBOX_CUTOFF_HZ,
+                       alias_max_hz: float | None = GEARBOX_ALIAS_MAX_HZ,
+                       **overrides: Any) -> RunConfig:
     """The project's gearbox run: every mesh order below ``cutoff_hz`` (docs/ALGORITHM.md,
     "Every order"), keyword ``overrides`` replace RunConfig fields (``plant_options`` /
     ``controller_options`` / ``identifier_options`` are merged into the preset's).
@@ -242,6 +255,11 @@ def gearbox_run_config(*, orders: str | tuple[int, ...] = 'auto',
       N = 300 samples (the same attenuation as 150, and half the graph's per-frame hops: the
       lock-step graph ran at 3.1x real time instead of 2.65x when measured; 2.0-2.5x on
       another day of this virtual machine, README);
+    * Q's reference also holds the orders whose h f_m is in (fs/2, ``alias_max_hz``] at some
+      speed of the run (``alias_orders``; None: none), W held at zero there
+      (``passive_refs``): sampled at fs they are the aliases, which Q then predicts, so that
+      e_s is free of them (an alias next to an order spoiled S_hat there: docs/ALGORITHM.md,
+      "The aliases in Q's model");
     * the cut-off 0.48 fs and a fade band of 300 Hz (README, "Per speed": at 0.45 fs with a
       700 Hz fade 16 of 40 random speeds reached 15 dB; the orders of 4.5-4.8 kHz carry it at
       1300-1450 rpm), possible since the annealed pre-identification knows S there;
@@ -315,6 +333,13 @@ def gearbox_run_config(*, orders: str | tuple[int, ...] = 'auto',
                     raise ValueError(f'orders: {h} f_m is above the Nyquist frequency '
                                      f'{fs / 2:g} Hz at {min(run_speeds(cfg)):g} rpm')
         cfg.plant_options['harmonics'] = chosen
+    if alias_max_hz and 'alias_orders' not in cfg.plant_options:
+        aliases = alias_orders(run_speeds(cfg), cfg.fs, float(alias_max_hz))
+        if aliases:
+            cfg.plant_options.update(alias_orders=aliases, alias_max_hz=float(alias_max_hz))
+    n_alias = len(cfg.plant_options.get('alias_orders', ()))
+    if n_alias and 'passive_refs' not in cfg.controller_options:
+        cfg.controller_options['passive_refs'] = 2 * n_alias
     return cfg
 
 

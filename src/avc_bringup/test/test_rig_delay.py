@@ -161,7 +161,8 @@ def test_the_launcher_adapts_a_graph_swapped_to_the_bridge() -> None:
     assert ctl.parameters['mu_w'] == pytest.approx(scaled)
     launcher.apply_overrides(g)  # start_graph applies the overrides again: scaled once only
     assert ctl.parameters['mu_w'] == pytest.approx(scaled)
-    assert plant.parameters['num_references'] == ctl.parameters['num_references'] == 40
+    # 20 orders and the aliases of 22-27 f_m (Q's only), cos/sin each
+    assert plant.parameters['num_references'] == ctl.parameters['num_references'] == 52
     # the user's own setting wins
     g = launcher.load_graph('gearbox')
     launcher.apply_overrides(g, ['controller.s_hat_delay=0'], 2.0, (), 'hardware', 'loopback')

@@ -113,6 +113,12 @@ class GearboxPlant:
     :param reference_fade: when the tacho amplitudes change (a speed change: taper,
         'inverse-s'), they move linearly from the old to the new values over this many samples
         (0: at once), so that no amplitude, and no control of a fading order, steps.
+    :param alias_orders: mesh orders appended to the tacho reference after ``harmonics`` as
+        model-only channels (a controller holds their W at zero: ``passive_refs``): sampled at
+        fs, cos/sin(2π h ψ) of an order above fs/2 is its alias, so a Q(z) with these channels
+        predicts the aliases in the error, which the orders of ``harmonics`` cannot. Amplitude
+        1 while h f_m is in (fs/2, ``alias_max_hz``], else 0 (moved by ``reference_fade``).
+    :param alias_max_hz: the highest order frequency whose alias is modelled [Hz].
     :param speed_ramps: linear speed ramps (start sample, end sample, rpm at the end): the
         speed goes linearly (in rpm) from the speed at the start sample to the end rpm, with
         the mesh phase integrated exactly (quadratic within the ramp); sorted, not overlapping.
@@ -152,6 +158,8 @@ class GearboxPlant:
         order_fade_hz: float = 0.0,
         reference_fade: int = 0,
         speed_ramps: Sequence[tuple[int, int, float]] = (),
+        alias_orders: tuple[int, ...] = (),
+        alias_max_hz: float = 6500.0,
     ) -> None:
         self.params = GearboxParams() if params is None else params
         if reference not in ('tacho', 'accel'):
@@ -163,6 +171,11 @@ class GearboxPlant:
         self.noise_std = float(noise_std)
         self.reference_kind = reference
         self.harmonics = tuple(int(h) for h in harmonics)
+        self.alias_orders = tuple(int(h) for h in alias_orders)
+        if any(h < 1 for h in self.alias_orders) or not fs / 2 < alias_max_hz:
+            raise ValueError(f'alias_orders must be >= 1 and alias_max_hz > fs/2 = {fs / 2:g} '
+                             f'Hz, got {alias_orders!r}, {alias_max_hz!r}')
+        self.alias_max_hz = float(alias_max_hz)
         if isinstance(reference_gain, str):
             if reference_gain not in ('unit', 'inverse-s'):
                 raise ValueError(f'unknown reference_gain {reference_gain!r}')
@@ -214,7 +227,9 @@ class GearboxPlant:
     # ------------------------------------------------------------------ Plant protocol
     @property
     def num_references(self) -> int:
-        return 2 * len(self.harmonics) if self.reference_kind == 'tacho' else 2
+        if self.reference_kind != 'tacho':
+            return 2
+        return 2 * (len(self.harmonics) + len(self.alias_orders))
 
     @property
     def sample_index(self) -> int:
@@ -238,7 +253,7 @@ class GearboxPlant:
         if self.reference_kind == 'tacho':
             return tacho_reference(
                 self._phase(self._n * self.R + self.R * np.arange(n)),
-                self.harmonics,
+                self.harmonics + self.alias_orders,
                 self._frame_gains(n),
             )
         return self._delayed.get(n)
@@ -347,9 +362,9 @@ class GearboxPlant:
 
     @property
     def reference_gains(self) -> np.ndarray:
-        """The current tacho amplitudes a_h (one per harmonic)."""
+        """The current tacho amplitudes a_h (one per harmonic, then one per alias order)."""
         if self._ref_gains is None:
-            return np.ones(len(self.harmonics))
+            return np.ones(len(self.harmonics) + len(self.alias_orders))
         return self._ref_gains.copy()
 
     def set_load(self, T_l: float) -> None:
@@ -421,6 +436,11 @@ class GearboxPlant:
             gains = None
         if self.order_cutoff_hz is not None:
             gains = (np.ones(len(f)) if gains is None else gains) * self.order_taper(f)
+        if self.alias_orders:
+            fa = self.mesh_frequency * np.asarray(self.alias_orders, dtype=float)
+            live = (fa > self.fs / 2) & (fa <= self.alias_max_hz)
+            gains = np.concatenate([np.ones(len(f)) if gains is None else gains,
+                                    live.astype(float)])
         old = self._ref_gains
         if self.reference_fade and old is not None and gains is not None and self._n > 0:
             now = self._frame_gains(1)
