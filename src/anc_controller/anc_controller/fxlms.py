@@ -50,7 +50,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from anc_controller.newton import newton_direction
+from anc_controller.newton import newton_direction, peak_bounded_fraction
 from anc_controller.order_guard import OrderGuard
 from avc_common import kernels
 from avc_common.config import param, validate
@@ -111,7 +111,9 @@ class ControllerConfig:
         "weight of the drive power in the Newton step doubles per frame (from max(newton_reg, "
         '1e-6); it falls by 0.8 per frame below the limit, to 0), so that a path too weak for the '
         'disturbance cancels the orders that need the least force instead of winding W up '
-        'against the drive limit (anc_controller.newton); 0: off', lo=0.0, hi=1e12)
+        'against the drive limit (anc_controller.newton); with L_w = 1 a step is also taken '
+        "only as far as the frame's drive stays within it (peak bound); 0: off", lo=0.0,
+        hi=1e12)
     order_guard: float = param(
         0.0, "w_step='newton': an order (Newton block) whose line in the error stands this many "
         'times (power) above its level without control is reset to W = 0 and held for 1, 4, '
@@ -610,6 +612,7 @@ class AdaptiveController:
         self._newton = config.w_step == 'newton'
         self.force_weight = 0.0  # the Newton step's weight of the drive power (newton_force_limit)
         self._y_peak = 0.0  # peak |y| of the frame last passed to control()
+        self._step_peak = 0.0  # peak |y| the last Newton step would have given, not bounded
         self.order_guard = (OrderGuard(self.i, config.newton_block, config.order_guard,
                                        config.order_guard_hold, config.order_guard_freq_tol)
                             if self._newton and config.order_guard else None)
@@ -882,6 +885,7 @@ class AdaptiveController:
         """The gate's watchdog reset W: the force limit's and the order guard's histories no
         longer apply."""
         self.force_weight = 0.0
+        self._step_peak = 0.0
         if self.order_guard is not None:
             self.order_guard.reset()
 
@@ -899,7 +903,7 @@ class AdaptiveController:
         cfg = self.config
         if cfg.newton_force_limit:
             floor = max(cfg.newton_reg, FORCE_WEIGHT_FLOOR)
-            if self._y_peak > cfg.newton_force_limit:
+            if max(self._y_peak, self._step_peak) > cfg.newton_force_limit:
                 self.force_weight = min(max(self.force_weight * 2.0, floor), 1e12)
             else:
                 self.force_weight *= 0.8
@@ -918,10 +922,16 @@ class AdaptiveController:
         step = newton_direction(xf2, eps, w2, power, (self.j, act, self.w.shape[2]),
                                 cfg.newton_block, reg, self.force_weight)
         if step is not None:
-            if act < self.i:
-                self.w[:, :act, :] -= self._mu_w() * step.reshape(self.j, act, -1)
-            else:
-                self._w2 -= self._mu_w() * step
+            delta = -self._mu_w() * step.reshape(self.j, act, -1)
+            if cfg.newton_force_limit and self.w.shape[2] == 1:
+                # the frame's drive with the new W stays at the force limit (peak bound): the
+                # part of the step that would take it beyond is not taken; the force weight
+                # above still sees the whole step's peak and moves W to the cheaper orders
+                y_old = x[:, :act] @ self.w[:, :act, 0].T
+                dy = x[:, :act] @ delta[:, :, 0].T
+                self._step_peak = float(np.max(np.abs(y_old + dy), initial=0.0))
+                delta *= peak_bounded_fraction(y_old, dy, cfg.newton_force_limit)
+            self.w[:, :act, :] += delta
         if self.order_guard is not None and zero is not None:
             off = self.order_guard.observe(x, e_obs, zero, self.samples, self._lag_frames)
             if off.any():

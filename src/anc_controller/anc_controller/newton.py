@@ -40,7 +40,9 @@ the orders that need the most force per unit of line (the weak paths) and keeps 
 cheap ones, close to the peak-force-bounded optimum (avc_bringup.bounded_forces; 500 rpm,
 x 0.3, 180 N, linear model: 16.6 / 11.8 dB at s3 / s4 against the bounded optimum's
 16.7 / 14.9). The relative weight reg, scaled up instead, shrinks every order's force by the
-same fraction: 11.9 / 7.0 dB.
+same fraction: 11.9 / 7.0 dB. The weight acts a frame late; ``peak_bounded_fraction`` is the
+controller's bound on the step itself, so that the drive does not overshoot the limit
+meanwhile.
 """
 
 from __future__ import annotations
@@ -98,4 +100,20 @@ def newton_direction(xf2: np.ndarray, eps: np.ndarray, w2: np.ndarray, power: np
     return step.reshape(nj, ni * lw)
 
 
-__all__ = ['newton_direction']
+def peak_bounded_fraction(y_old: np.ndarray, dy: np.ndarray, bound: float) -> float:
+    """The largest alpha in [0, 1] with max |y_old + alpha dy| <= max(bound, max |y_old|).
+
+    The drive is linear in W: a step dW of the frame's W changes its drive y_old by dy (both
+    (N, J), over the frame's references). With the fraction alpha of the step the frame's peak
+    stays at the bound, or does not rise where it already exceeds it; the mesh period being a
+    fraction of the frame, the next frame's peak is close to this frame's.
+    """
+    limit = max(float(bound), float(np.max(np.abs(y_old), initial=0.0)))
+    with np.errstate(divide='ignore', invalid='ignore'):
+        up = np.where(dy > 0.0, (limit - y_old) / dy, np.inf)
+        down = np.where(dy < 0.0, (-limit - y_old) / dy, np.inf)
+    alpha = float(min(np.min(up, initial=np.inf), np.min(down, initial=np.inf), 1.0))
+    return max(alpha, 0.0)
+
+
+__all__ = ['newton_direction', 'peak_bounded_fraction']

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from anc_controller.fxlms import AdaptiveController, ControllerConfig
-from anc_controller.newton import newton_direction
+from anc_controller.newton import newton_direction, peak_bounded_fraction
 from avc_common.fir import TapDelayLine, fir_apply
 
 
@@ -205,14 +205,17 @@ def _limited_loop(force_limit: float, frames: int = 40, n: int = 64):
 
 def test_the_force_limit_holds_the_drive_and_keeps_the_cheap_order() -> None:
     """With the drive limited to 40 % of the peak that cancels both tones, the drive's peak
-    settles at the limit (one frame late, so with some overshoot), the tone on the weak path
-    (which needs the most force per unit of line) is given up in part, the cheap one stays
-    cancelled; without a limit both are cancelled and the force weight stays 0."""
+    stays at the limit from the first frame on (the peak bound of the step: measured 1.02 x
+    the limit at most, the next frame's references being close to this frame's; 2.5 x in the
+    first frames with the force weight alone), the tone on the weak path (which needs the most
+    force per unit of line) is given up in part, the cheap one stays cancelled; without a limit
+    both are cancelled and the force weight stays 0."""
     free_peaks, free_weights, free_lines = _limited_loop(0.0)
     assert max(free_lines) < 1e-3 and not free_weights.any()
     limit = 0.4 * float(free_peaks[-5:].max())
     peaks, weights, lines = _limited_loop(limit)
-    assert peaks[-10:].max() <= 1.15 * limit, (peaks[-10:].max(), limit)
+    assert peaks.max() <= 1.05 * limit, (peaks.max(), limit)
+    assert peaks[-10:].max() <= 1.02 * limit, (peaks[-10:].max(), limit)
     assert weights.max() > 0.0
     assert lines[0] < 0.1 and 0.2 < lines[1] < 0.9, lines
 
@@ -259,3 +262,14 @@ def test_passive_references_need_the_newton_step_and_whole_blocks() -> None:
         cfg = ControllerConfig(taps_w=1, taps_q=1, **kw)
         with pytest.raises(ValueError, match='passive_refs'):
             AdaptiveController(cfg, i, 2, 2, 8)
+
+
+def test_peak_bounded_fraction() -> None:
+    y = np.array([[1.0, -1.0], [0.5, 0.0]])
+    assert peak_bounded_fraction(y, np.array([[1.0, 0.0], [0.0, 0.0]]), 1.5) == 0.5
+    assert peak_bounded_fraction(y, np.array([[0.0, -2.0], [0.0, 0.0]]), 2.0) == 0.5
+    assert peak_bounded_fraction(y, 0.1 * y, 10.0) == 1.0  # within the bound: the whole step
+    # already above the bound: a step that lowers the peak is taken, one that raises it is not
+    assert peak_bounded_fraction(y, -0.5 * y, 0.5) == 1.0
+    assert peak_bounded_fraction(y, 0.5 * y, 0.5) == 0.0
+    assert peak_bounded_fraction(y, np.zeros_like(y), 0.5) == 1.0
