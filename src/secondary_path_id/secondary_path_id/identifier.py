@@ -530,10 +530,9 @@ class OnlineIdentifier:
     def mu_s_now(self, n: int) -> float:
         """mu_s for the frame of n samples about to be identified: ``mu_s``, or during an
         annealed pre-identification (``preid_anneal``) mu_s n1 / m once m > n1 = preid_anneal
-        L_s / mu_s, m the samples identified at the frame's end. (A watchdog's
-        re-identification keeps the constant step: annealed from the watchdog on, 14 of 120
-        reversals at 500 rpm did not come back, 6 of them at 6 dB, against 14 at 13-17 dB with
-        the constant step; docs/ALGORITHM.md.)"""
+        L_s / mu_s, m the samples identified at the frame's end. A watchdog's
+        re-identification keeps the constant step (docs/ALGORITHM.md, "Annealed
+        pre-identification")."""
         cfg = self.config
         if not cfg.preid_anneal or cfg.mu_s <= 0.0 or self.samples >= cfg.preid_samples:
             return cfg.mu_s
