@@ -129,9 +129,13 @@ def gearbox_report(cfg: Any, result: Any, *, limit: bool = True) -> dict[str, An
         if limit:
             from avc_bringup.limit import harmonic_limit
             params = cfg.plant_options.get('params') or {}
-            lim = harmonic_limit(rpm, fs=fs, cutoff_hz=cutoff, seed=0,
-                                 load_torque=params.get('T_l'),
-                                 noise_std=float(cfg.plant_options.get('noise_std', 0.002)))
+            kw = {'fs': fs, 'cutoff_hz': cutoff, 'seed': 0, 'load_torque': params.get('T_l'),
+                  'noise_std': float(cfg.plant_options.get('noise_std', 0.002))}
+            lim = harmonic_limit(rpm, **kw)
+            seg['limit_bounded_n'] = None
+            if lim.saturated:  # the least-squares forces exceed the drive: bounded at it
+                lim = harmonic_limit(rpm, force_limit_n=U_MAX, **kw)
+                seg['limit_bounded_n'] = U_MAX
             conv_lim = lim.converged_limit_db or lim.limit_db
             seg['limit_db'] = [float(v) for v in conv_lim]
         segs.append(seg)
@@ -214,7 +218,7 @@ def format_report(report: dict[str, Any]) -> list[str]:
              'cancelled, on the simulated plant)',
              f"  {'segment':<24} {'s3 [dB]':>8} {'s4 [dB]':>8} {'limit s3/s4':>12} "
              f"{'converged':>10} {'probe gain':>11} {'max |u|':>8}"]
-    ramps = []
+    ramps, bounded = [], []
     for seg in report['segments']:
         label = f"{seg['rpm']:g} rpm (f_m {seg['f_m_hz']:.1f} Hz)"
         if 'overall_attenuation_db' not in seg:
@@ -229,12 +233,19 @@ def format_report(report: dict[str, Any]) -> list[str]:
         att = seg['overall_attenuation_db']
         lim = seg.get('limit_db')
         lim_s = f'{lim[0]:.1f}/{lim[1]:.1f}' if lim else 'n/a'
+        if lim and seg.get('limit_bounded_n'):
+            lim_s += ' b'
+            bounded.append(seg)
         conv = seg['converged_after_s']
         drop = seg['probe_gain_db_drop']
         lines.append(f'  {label:<24} {att[0]:8.1f} {att[1]:8.1f} {lim_s:>12} '
                      f"{'never' if conv is None else f'{conv:.2f} s':>10} "
                      f"{'n/a' if drop is None else f'{-drop:+.0f} dB':>11} "
                      f"{seg['max_drive_n']:6.1f} N")
+    for seg in bounded:
+        lines.append(f"  b: at {seg['rpm']:g} rpm the least-squares forces exceed the drive; "
+                     f"the limit is that of forces bounded at {seg['limit_bounded_n']:g} N "
+                     '(avc_bringup.bounded_forces)')
     for seg in ramps:
         win = np.asarray(seg['window_attenuation_db'])
         lines.append(f"  * {_label(seg)} from {seg['start_s']:.1f} to {seg['end_s']:.1f} s: "

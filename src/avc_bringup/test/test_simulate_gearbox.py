@@ -9,7 +9,7 @@ import pytest
 from avc_bringup import pipeline, simulate
 from avc_bringup.presets import gearbox_run_config
 
-SHORT = ['--duration', '0.6', '--no-progress']  # with the preset's 1 s pre-identification
+SHORT = ['--duration', '0.6', '--no-progress']  # with the preset's 2 s pre-identification
 
 
 def config(*argv: str) -> pipeline.RunConfig:
@@ -210,3 +210,16 @@ def test_a_ramp_is_reported_by_its_windows_without_an_order_table() -> None:
     lines = gr.format_report(rep)
     assert lines[2].lstrip().startswith('ramp 500-700 rpm *')
     assert not any(line.startswith('orders at') for line in lines)
+
+
+def test_a_limit_whose_forces_exceed_the_drive_is_the_bounded_one(tmp_path, capsys):
+    """At 1327.7 rpm the least-squares forces of the limit exceed the 200 N drive (190 N at
+    5 f_m, peaks above 200 N): the limit reported is the force-bounded one (21.3 / 16.8 dB
+    measured), marked, not that of clipped forces (-4.0 / -6.2 dB)."""
+    path = tmp_path / 'g.json'
+    simulate.main(['--plant', 'gearbox', *SHORT, '--rpm', '1327.7', '--json', str(path)])
+    out = capsys.readouterr().out
+    (seg,) = json.loads(path.read_text())['segments']
+    assert seg['limit_bounded_n'] == 200.0
+    assert all(v > 10.0 for v in seg['limit_db']), seg['limit_db']
+    assert '21.3/16.8 b' in out and 'bounded at 200 N' in out
