@@ -36,6 +36,7 @@ os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
 from avc_bringup.pipeline import build_cores, run
 from avc_bringup.presets import gearbox_run_config
+from secondary_path_id.identifier import delta_s_at_db
 
 OUT = Path(__file__).resolve().parent / 'out' / 'gearbox_changes.json'
 WIN_S = 0.15
@@ -54,12 +55,7 @@ def _windows(e: np.ndarray, d: np.ndarray, w: int) -> np.ndarray:
 
 def _delta_s_orders(s_true: np.ndarray, s_hat: np.ndarray, freqs: np.ndarray,
                     fs: float) -> float:
-    lags = np.arange(s_true.shape[-1])
-    z = np.exp(-2j * np.pi * np.outer(freqs, lags) / fs)  # (F, L)
-    st = np.einsum('kjl,fl->fkj', s_true, z)
-    sh = np.einsum('kjl,fl->fkj', s_hat, z)
-    rel = np.linalg.norm(st - sh, axis=(1, 2)) / np.linalg.norm(st, axis=(1, 2))
-    return float(np.median(20.0 * np.log10(rel)))
+    return float(np.median(delta_s_at_db(s_true, s_hat, freqs, fs)))
 
 
 def one(job: tuple[str, int, float, float]) -> dict[str, Any]:

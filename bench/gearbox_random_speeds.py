@@ -52,23 +52,11 @@ def one(job: tuple[int, float, int, dict[str, Any]]) -> dict[str, Any]:
     opts = dict(extra)
     plant = {'rpm': rpm, **opts.pop('plant_options', {})}
     cfg = gearbox_run_config(seed=seed, duration_s=CONTROL_S, plant_options=plant, **opts)
-    cores: dict[str, Any] = {}
-    build = pipeline.build_cores
-
-    def capture(*a: Any, **kw: Any) -> pipeline.Cores:
-        cores['c'] = build(*a, **kw)
-        return cores['c']
-
-    pipeline.build_cores = capture  # to read the order guard's trips of this run
-    try:
-        res = pipeline.run(cfg, progress=False)
-    finally:
-        pipeline.build_cores = build
-    guard = cores['c'].controller.order_guard
+    res = pipeline.run(cfg, progress=False)
     rep = gearbox_report(cfg, res)
     seg = rep['segments'][0]
     row: dict[str, Any] = {'draw': k, 'rpm': rpm, 'seed': seed, 'diverged': bool(res.diverged),
-                           'guard_trips': len(guard.events) if guard is not None else 0}
+                           'guard_trips': len(res.order_guard_events)}
     if 'overall_attenuation_db' not in seg:
         return row
     floor_ok = [o for o in seg['orders'] if o['weight'] >= 1.0 and all(

@@ -912,15 +912,10 @@ class AdaptiveController:
         power = np.einsum('ni,ni->i', x, x) / max(len(x), 1)
         reg = cfg.newton_reg if cfg.newton_reg else 1e-12
         act = self.i - cfg.passive_refs  # the channels W may use (passive_refs: Q's only)
-        if act < self.i:
-            lw = self.w.shape[2]
-            xf2 = xf2.reshape(len(xf2), self.j, self.i, lw)[:, :, :act, :].reshape(len(xf2), -1)
-            w2 = self.w[:, :act, :].reshape(self.j, -1)
-            power = power[:act]
-        else:
-            w2 = self._w2
-        step = newton_direction(xf2, eps, w2, power, (self.j, act, self.w.shape[2]),
-                                cfg.newton_block, reg, self.force_weight)
+        lw = self.w.shape[2]
+        xf2 = xf2.reshape(len(xf2), self.j, self.i, lw)[:, :, :act, :].reshape(len(xf2), -1)
+        step = newton_direction(xf2, eps, self.w[:, :act, :].reshape(self.j, -1), power[:act],
+                                (self.j, act, lw), cfg.newton_block, reg, self.force_weight)
         if step is not None:
             delta = -self._mu_w() * step.reshape(self.j, act, -1)
             if cfg.newton_force_limit and self.w.shape[2] == 1:

@@ -316,6 +316,9 @@ class RunResult:
     #: Resets of the controller's ungated divergence watchdog (``watchdog_ungated``): (sample
     #: from the start of control, the W step scale after it).
     watchdog_events: list[tuple[int, float]] = field(default_factory=list)
+    #: Trips of the order guard (``order_guard``): (sample from the start of control at the end
+    #: of the frame, the tripped Newton block, 0 = the first order).
+    order_guard_events: list[tuple[int, int]] = field(default_factory=list)
 
     def summary(self) -> dict[str, Any]:
         """The figures of merit (JSON-ready)."""
@@ -430,7 +433,9 @@ def run(config: RunConfig, *, snapshots_s: Sequence[float] = (), progress: bool 
                      s_true=cores.plant.secondary_path(config.taps), s_hat_snapshots=snapshots,
                      wall_time_s=wall, diverged=is_diverged,
                      loop_gain_events=[(k - n_pre, g) for k, g in ctl.gain_events],
-                     watchdog_events=[(k - n_pre, s) for k, s in ctl.watchdog_events])
+                     watchdog_events=[(k - n_pre, s) for k, s in ctl.watchdog_events],
+                     order_guard_events=[(k - n_pre, b) for k, b in ctl.order_guard.events]
+                     if ctl.order_guard is not None else [])
 
 
 def _progress_bar(total: int) -> Callable[..., None]:

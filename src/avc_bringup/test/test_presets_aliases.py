@@ -14,15 +14,10 @@ import pytest
 
 from avc_bringup import pipeline
 from avc_bringup.presets import alias_orders, gearbox_run_config
+from secondary_path_id.identifier import delta_s_at_db
 
 RPM = 857.8
 FM = 28 * RPM / 60.0
-
-
-def _delta_s_db(s_true: np.ndarray, s_hat: np.ndarray, f_hz: float, fs: float) -> float:
-    z = np.exp(-2j * np.pi * f_hz * np.arange(s_true.shape[-1]) / fs)
-    a, b = s_true @ z, np.pad(s_hat, ((0, 0), (0, 0), (0, s_true.shape[-1] - s_hat.shape[-1])))
-    return float(20 * np.log10(np.linalg.norm(a - b @ z) / np.linalg.norm(a)))
 
 
 def test_alias_orders_cover_the_run_speeds() -> None:
@@ -44,8 +39,7 @@ def test_the_alias_channels_keep_the_alias_out_of_the_identification(aliases) ->
     cores = pipeline.build_cores(cfg)
     res = pipeline.run(cfg, progress=False)
     s_true = cores.plant.secondary_path(2048)
-    at_11 = _delta_s_db(s_true, res.s_hat, 11 * FM, cfg.fs)
-    at_9 = _delta_s_db(s_true, res.s_hat, 9 * FM, cfg.fs)
+    at_11, at_9 = delta_s_at_db(s_true, res.s_hat, [11 * FM, 9 * FM], cfg.fs)
     if aliases:
         assert at_11 < -12.0 and at_9 < -20.0, (at_11, at_9)
         x = res.x

@@ -564,3 +564,17 @@ def delta_s_db(s_true: np.ndarray, s_hat: np.ndarray) -> float:
     a[..., :s_true.shape[-1]] = s_true
     b[..., :s_hat.shape[-1]] = s_hat
     return float(10.0 * np.log10(np.sum((a - b) ** 2) / np.sum(a * a)))
+
+
+def delta_s_at_db(s_true: np.ndarray, s_hat: np.ndarray, freqs: np.ndarray | list[float],
+                  fs: float) -> np.ndarray:
+    """Identification error at each frequency f [Hz]: 20 log10 ||S(f) - S_hat(f)|| / ||S(f)||
+    [dB], the Frobenius norm of the K x J path's frequency response (the shorter FIR is
+    zero-padded)."""
+    taps = max(s_true.shape[-1], s_hat.shape[-1])
+    z = np.exp(-2j * np.pi * np.outer(np.asarray(freqs, dtype=float), np.arange(taps)) / fs)
+    pad = [(0, 0)] * (s_true.ndim - 1)
+    a = np.pad(s_true, pad + [(0, taps - s_true.shape[-1])]) @ z.T  # (K, J, F)
+    b = np.pad(s_hat, pad + [(0, taps - s_hat.shape[-1])]) @ z.T
+    return 20.0 * np.log10(np.linalg.norm(a - b, axis=(0, 1)) / np.linalg.norm(a, axis=(0, 1)))
+
